@@ -1,0 +1,1 @@
+"""Libraries the HapticWorld processes share. Never imports processes/ or tools/."""

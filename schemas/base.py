@@ -1,0 +1,326 @@
+"""The machinery every message shares: field specs, the header, the msgpack wire form,
+validation, the JSON log form and its JSON Schema.
+
+A message is a frozen dataclass whose fields are annotated with a spec:
+
+    @message("hw.Tick", 1)
+    class Tick:
+        step: Annotated[int, Int(0, MAX_U63)]
+
+Construction validates and normalises (lists and arrays become tuples of floats), so an
+invalid message cannot exist in memory, and decoding raises `SchemaError` on anything that
+is not exactly a valid message of the expected type.
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Annotated, ClassVar
+
+import msgpack
+
+MAX_U63 = 2**63 - 1
+MAX_PAYLOAD_BYTES = 16 * 1024 * 1024  # a JPEG frame at 4K is well under this
+
+
+class SchemaError(ValueError):
+    """A message that is malformed: wrong type, length, range, or not finite."""
+
+
+# ----------------------------------------------------------------------------- specs
+class Spec:
+    """How one field is checked, normalised and described in JSON Schema."""
+
+    def check(self, name: str, value: Any) -> Any:
+        raise NotImplementedError
+
+    def json_schema(self) -> dict:
+        raise NotImplementedError
+
+    def to_json(self, value: Any) -> Any:
+        return value
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class Float(Spec):
+    lo: float = -math.inf
+    hi: float = math.inf
+
+    def check(self, name, value):
+        if not _is_number(value):
+            raise SchemaError(f"{name}: expected a number, got {type(value).__name__}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise SchemaError(f"{name}: {value} is not finite")
+        if not self.lo <= value <= self.hi:
+            raise SchemaError(f"{name}: {value} outside [{self.lo}, {self.hi}]")
+        return value
+
+    def json_schema(self):
+        return {"type": "number"}
+
+
+@dataclass(frozen=True)
+class Int(Spec):
+    lo: int = 0
+    hi: int = MAX_U63
+
+    def check(self, name, value):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SchemaError(f"{name}: expected an integer, got {type(value).__name__}")
+        if not self.lo <= value <= self.hi:
+            raise SchemaError(f"{name}: {value} outside [{self.lo}, {self.hi}]")
+        return int(value)
+
+    def json_schema(self):
+        return {"type": "integer"}
+
+
+@dataclass(frozen=True)
+class Bool(Spec):
+    def check(self, name, value):
+        if not isinstance(value, bool):
+            raise SchemaError(f"{name}: expected a bool, got {type(value).__name__}")
+        return value
+
+    def json_schema(self):
+        return {"type": "boolean"}
+
+
+@dataclass(frozen=True)
+class Str(Spec):
+    max_len: int = 256
+    choices: tuple[str, ...] | None = None
+
+    def check(self, name, value):
+        if not isinstance(value, str):
+            raise SchemaError(f"{name}: expected a string, got {type(value).__name__}")
+        if len(value) > self.max_len:
+            raise SchemaError(f"{name}: longer than {self.max_len} characters")
+        if self.choices is not None and value not in self.choices:
+            raise SchemaError(f"{name}: {value!r} is not one of {list(self.choices)}")
+        return value
+
+    def json_schema(self):
+        schema = {"type": "string"}
+        if self.choices is not None:
+            schema["enum"] = list(self.choices)
+        return schema
+
+
+@dataclass(frozen=True)
+class Bytes(Spec):
+    max_len: int = MAX_PAYLOAD_BYTES
+
+    def check(self, name, value):
+        if isinstance(value, (bytearray, memoryview)):
+            value = bytes(value)
+        if not isinstance(value, bytes):
+            raise SchemaError(f"{name}: expected bytes, got {type(value).__name__}")
+        if len(value) > self.max_len:
+            raise SchemaError(f"{name}: {len(value)} bytes, more than {self.max_len}")
+        return value
+
+    def json_schema(self):
+        return {"type": "string", "contentEncoding": "base64"}
+
+    def to_json(self, value):
+        return base64.b64encode(value).decode("ascii")
+
+
+@dataclass(frozen=True)
+class ListOf(Spec):
+    """A tuple of items of one spec, of exactly `length` items or at most `max_len`."""
+
+    item: Spec
+    length: int | None = None
+    max_len: int = 64
+
+    def check(self, name, value):
+        if hasattr(value, "tolist") and not isinstance(value, (bytes, str)):
+            value = value.tolist()  # numpy arrays
+        if not isinstance(value, (list, tuple)):
+            raise SchemaError(f"{name}: expected a list, got {type(value).__name__}")
+        if self.length is not None and len(value) != self.length:
+            raise SchemaError(f"{name}: expected {self.length} values, got {len(value)}")
+        if len(value) > self.max_len:
+            raise SchemaError(f"{name}: more than {self.max_len} values")
+        return tuple(self.item.check(f"{name}[{i}]", v) for i, v in enumerate(value))
+
+    def json_schema(self):
+        schema = {"type": "array", "items": self.item.json_schema()}
+        if self.length is not None:
+            schema["minItems"] = schema["maxItems"] = self.length
+        return schema
+
+    def to_json(self, value):
+        return [self.item.to_json(v) for v in value]
+
+
+def Floats(length: int, lo: float = -math.inf, hi: float = math.inf) -> ListOf:
+    return ListOf(Float(lo, hi), length=length, max_len=length)
+
+
+# ----------------------------------------------------------------------------- header
+@dataclass(frozen=True)
+class Header:
+    """Who sent a message, its place in the sender's sequence, and when (ns, wall clock)."""
+
+    seq: int = 0
+    source: str = ""
+    stamp_ns: int = 0
+
+    SPECS: ClassVar[dict[str, Spec]] = {
+        "seq": Int(0, MAX_U63),
+        "source": Str(64),
+        "stamp_ns": Int(0, MAX_U63),
+    }
+
+    def __post_init__(self):
+        for name, spec in self.SPECS.items():
+            object.__setattr__(self, name, spec.check(f"header.{name}", getattr(self, name)))
+
+
+# ----------------------------------------------------------------------------- messages
+REGISTRY: dict[str, type] = {}
+
+
+class Message:
+    """Base of every message type; see `message` for how a class becomes one."""
+
+    SCHEMA: ClassVar[str]
+    VERSION: ClassVar[int]
+    FIELDS: ClassVar[dict[str, Spec]]
+    header: Header
+
+    def __post_init__(self):
+        if not isinstance(self.header, Header):
+            raise SchemaError("header: expected a Header")
+        for name, spec in self.FIELDS.items():
+            object.__setattr__(self, name, spec.check(name, getattr(self, name)))
+        self.validate()
+
+    def validate(self) -> None:
+        """Cross-field checks of a message type (equal lengths, …); raise SchemaError."""
+
+    def encode(self) -> bytes:
+        body = {name: getattr(self, name) for name in self.FIELDS}
+        h = self.header
+        body["_h"] = [self.SCHEMA, self.VERSION, h.seq, h.source, h.stamp_ns]
+        return msgpack.packb(body, use_bin_type=True)
+
+    @classmethod
+    def decode(cls, payload: bytes):
+        """bytes → message of exactly this type, or SchemaError."""
+        obj = from_wire(cls, _unpack(payload))
+        return obj
+
+    def with_header(self, header: Header):
+        return dataclasses.replace(self, header=header)
+
+    # ---- the JSON log form (MCAP "json" encoding with a JSON Schema, readable by Foxglove)
+    def to_json(self) -> dict:
+        out = {"header": dataclasses.asdict(self.header)}
+        for name, spec in self.FIELDS.items():
+            out[name] = spec.to_json(getattr(self, name))
+        return out
+
+    @classmethod
+    def json_schema(cls) -> dict:
+        return {
+            "title": cls.SCHEMA,
+            "type": "object",
+            "properties": {
+                "header": {
+                    "type": "object",
+                    "properties": {n: s.json_schema() for n, s in Header.SPECS.items()},
+                },
+                **{name: spec.json_schema() for name, spec in cls.FIELDS.items()},
+            },
+        }
+
+
+def _unpack(payload: Any) -> Any:
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise SchemaError(f"payload: expected bytes, got {type(payload).__name__}")
+    if len(payload) > MAX_PAYLOAD_BYTES + 4096:
+        raise SchemaError(f"payload: {len(payload)} bytes is too large")
+    try:
+        return msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises a zoo of types on garbage; one error type out
+        raise SchemaError(f"payload: not valid msgpack ({type(exc).__name__}: {exc})") from None
+
+
+def _header_of(obj: Any) -> tuple[str, int, list]:
+    if not isinstance(obj, dict):
+        raise SchemaError(f"message: expected a map, got {type(obj).__name__}")
+    h = obj.get("_h")
+    if not isinstance(h, list) or len(h) != 5:
+        raise SchemaError("header: missing or not a list of 5 values")
+    schema, version = h[0], h[1]
+    if not isinstance(schema, str) or isinstance(version, bool) or not isinstance(version, int):
+        raise SchemaError("header: schema name must be a string and version an integer")
+    return schema, version, h
+
+
+def from_wire(cls: type, obj: Any):
+    schema, version, h = _header_of(obj)
+    if schema != cls.SCHEMA or version != cls.VERSION:
+        raise SchemaError(f"header: got {schema} v{version}, expected {cls.SCHEMA} v{cls.VERSION}")
+    expected = set(cls.FIELDS) | {"_h"}
+    if set(obj) != expected:
+        missing, extra = expected - set(obj), set(obj) - expected
+        raise SchemaError(f"{cls.SCHEMA}: missing fields {sorted(missing)}, unknown {sorted(map(str, extra))}")
+    header = Header(seq=h[2], source=h[3], stamp_ns=h[4])
+    return cls(header=header, **{name: obj[name] for name in cls.FIELDS})
+
+
+def decode_any(payload: bytes) -> Message:
+    """Decode a message of any registered type (the logger and tools use this)."""
+    obj = _unpack(payload)
+    schema, _, _ = _header_of(obj)
+    cls = REGISTRY.get(schema)
+    if cls is None:
+        raise SchemaError(f"header: unknown schema {schema!r}")
+    return from_wire(cls, obj)
+
+
+def message(schema: str, version: int):
+    """Class decorator: a frozen, keyword-only dataclass whose annotated specs are checked."""
+
+    def wrap(cls):
+        if not issubclass(cls, Message):
+            raise TypeError(f"{cls.__name__} must derive from Message")
+        cls.__annotations__["header"] = Header
+        cls.header = field(default_factory=Header)
+        cls = dataclass(frozen=True, kw_only=True)(cls)
+        hints = typing.get_type_hints(cls, include_extras=True)
+        specs = {}
+        for f in dataclasses.fields(cls):
+            if f.name == "header":
+                continue
+            meta = [m for m in getattr(hints[f.name], "__metadata__", ()) if isinstance(m, Spec)]
+            if len(meta) != 1:
+                raise TypeError(f"{cls.__name__}.{f.name} needs exactly one Spec annotation")
+            specs[f.name] = meta[0]
+        cls.SCHEMA, cls.VERSION, cls.FIELDS = schema, version, specs
+        if schema in REGISTRY:
+            raise TypeError(f"schema {schema} defined twice")
+        REGISTRY[schema] = cls
+        return cls
+
+    return wrap
+
+
+__all__ = [
+    "Annotated", "Bool", "Bytes", "Float", "Floats", "Header", "Int", "ListOf", "MAX_U63",
+    "Message", "REGISTRY", "SchemaError", "Spec", "Str", "decode_any", "message",
+]

@@ -1,0 +1,149 @@
+"""Every message of the pipeline, once. Topics and rates are in DESIGN.md and hw_core/topics.py.
+
+Units: joint positions in rad, velocities in rad/s, torques in N·m, times in ns (wall clock,
+`header.stamp_ns`) unless a field name says otherwise. Joint order: joint1..joint7, gripper.
+"""
+
+from __future__ import annotations
+
+from schemas.base import (
+    Annotated, Bool, Bytes, Float, Floats, Int, ListOf, MAX_U63, Message, SchemaError, Str, message,
+)
+
+N_JOINTS = 8  # 7 arm joints + gripper
+JOINT_NAMES = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6", "joint7", "gripper")
+
+# Physical plausibility bounds: far beyond any OpenArm motor range (DM8009: 54 N·m,
+# 45 rad/s), so they never clip real data but do reject absurd values at the door.
+Q = Floats(N_JOINTS, -100.0, 100.0)
+DQ = Floats(N_JOINTS, -1000.0, 1000.0)
+TAU = Floats(N_JOINTS, -1000.0, 1000.0)
+NAME = Str(64)
+IMAGE_FORMATS = ("jpeg", "png")
+MODES = ("STARTING", "RUN", "DEGRADED", "SAFE", "ESTOP")
+
+
+@message("hw.JointState", 1)
+class JointState(Message):
+    """An arm's measured state. `tau` is what the motors report; `tau_cmd` what was last
+    sent on the wire (for the leader: gravity compensation + rendered feedback)."""
+
+    role: Annotated[str, Str(16, ("leader", "follower"))]
+    q: Annotated[tuple[float, ...], Q]
+    dq: Annotated[tuple[float, ...], DQ]
+    tau: Annotated[tuple[float, ...], TAU]
+    tau_cmd: Annotated[tuple[float, ...], TAU]
+    motor_state: Annotated[tuple[int, ...], ListOf(Int(0, 15), length=N_JOINTS, max_len=N_JOINTS)]
+    enabled: Annotated[bool, Bool()]
+
+
+@message("hw.JointCommand", 1)
+class JointCommand(Message):
+    """Commanded joint positions for the follower (from the leader in phase 1, or a policy)."""
+
+    q: Annotated[tuple[float, ...], Q]
+
+
+@message("hw.TorqueCommand", 1)
+class TorqueCommand(Message):
+    """Feedback torque for the leader's motors, on top of the leader's own gravity
+    compensation. `step` is the world step whose prediction it renders."""
+
+    tau: Annotated[tuple[float, ...], TAU]
+    step: Annotated[int, Int(-1, MAX_U63)]
+    feedback_on: Annotated[bool, Bool()]
+
+
+@message("hw.CompressedImage", 1)
+class CompressedImage(Message):
+    camera: Annotated[str, NAME]
+    format: Annotated[str, Str(8, IMAGE_FORMATS)]
+    width: Annotated[int, Int(1, 8192)]
+    height: Annotated[int, Int(1, 8192)]
+    frame_index: Annotated[int, Int(0, MAX_U63)]
+    data: Annotated[bytes, Bytes()]
+
+    def validate(self):
+        if not self.data:
+            raise SchemaError("data: an image needs at least one byte")
+
+
+@message("hw.Tick", 1)
+class Tick(Message):
+    """World step k begins; its Prediction must arrive before `deadline_ns` (wall clock)."""
+
+    step: Annotated[int, Int(0, MAX_U63)]
+    deadline_ns: Annotated[int, Int(0, MAX_U63)]
+    period_ns: Annotated[int, Int(1, 10**10)]
+
+
+@message("hw.Prediction", 1)
+class Prediction(Message):
+    """One world-model step: the next frame and the 8 joint torques, from one forward pass."""
+
+    step: Annotated[int, Int(0, MAX_U63)]
+    frame_format: Annotated[str, Str(8, IMAGE_FORMATS)]
+    width: Annotated[int, Int(1, 8192)]
+    height: Annotated[int, Int(1, 8192)]
+    frame: Annotated[bytes, Bytes()]
+    tau_hat: Annotated[tuple[float, ...], TAU]
+    action: Annotated[tuple[float, ...], Q]
+    latency_ms: Annotated[float, Float(0.0, 1e6)]
+    predictor: Annotated[str, NAME]
+    model_id: Annotated[str, Str(128)]
+
+
+@message("hw.SystemStatus", 1)
+class SystemStatus(Message):
+    """The supervisor's view: mode, deadline bookkeeping and process health."""
+
+    mode: Annotated[str, Str(16, MODES)]
+    reason: Annotated[str, Str(256)]
+    step: Annotated[int, Int(0, MAX_U63)]
+    tick_rate_hz: Annotated[float, Float(0.0, 1e6)]
+    deadline_misses: Annotated[int, Int(0, MAX_U63)]
+    consecutive_misses: Annotated[int, Int(0, MAX_U63)]
+    latency_p50_ms: Annotated[float, Float(0.0, 1e6)]
+    latency_p99_ms: Annotated[float, Float(0.0, 1e6)]
+    feedback_enabled: Annotated[bool, Bool()]
+    process_names: Annotated[tuple[str, ...], ListOf(NAME, max_len=32)]
+    process_alive: Annotated[tuple[bool, ...], ListOf(Bool(), max_len=32)]
+    process_restarts: Annotated[tuple[int, ...], ListOf(Int(0, 10**9), max_len=32)]
+
+    def validate(self):
+        n = len(self.process_names)
+        if len(self.process_alive) != n or len(self.process_restarts) != n:
+            raise SchemaError("process_*: names, alive and restarts must have equal lengths")
+
+    @property
+    def feedback_allowed(self) -> bool:
+        """Whether haptic feedback may be rendered in this mode (RUN only)."""
+        return self.mode == "RUN" and self.feedback_enabled
+
+
+@message("hw.EpisodeEvent", 1)
+class EpisodeEvent(Message):
+    kind: Annotated[str, Str(16, ("start", "stop", "success", "fail", "reset"))]
+    episode: Annotated[str, Str(128)]
+    note: Annotated[str, Str(1024)]
+
+
+@message("hw.OperatorCommand", 1)
+class OperatorCommand(Message):
+    """An operator's order to the supervisor (viewer, CLI, or a hardware e-stop button)."""
+
+    action: Annotated[str, Str(16, ("estop", "release_estop", "feedback_on", "feedback_off"))]
+
+
+@message("hw.Heartbeat", 1)
+class Heartbeat(Message):
+    """Sent by every process's main loop; a late heartbeat means a hung process."""
+
+    process: Annotated[str, NAME]
+    pid: Annotated[int, Int(0, 2**31)]
+    state: Annotated[str, Str(8, ("ok", "warn", "error"))]
+    message: Annotated[str, Str(512)]
+    loop_hz: Annotated[float, Float(0.0, 1e6)]
+    overruns: Annotated[int, Int(0, MAX_U63)]
+    dropped_messages: Annotated[int, Int(0, MAX_U63)]
+    uptime_s: Annotated[float, Float(0.0, 1e9)]
