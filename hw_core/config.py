@@ -1,0 +1,260 @@
+"""Task configs: `configs/tasks/<task>.toml` → typed, validated dataclasses. The one loader.
+
+Every error names the file and the key to fix, e.g.
+  configs/tasks/demo.toml: [safety] torque_clamp_nm: expected 8 numbers, got 7
+Unknown keys are errors too (a typo must not silently fall back to a default).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hw_core.paths import REPO_ROOT, TASKS
+from hw_core.transport import TlsConfig, TransportConfig
+from schemas import N_JOINTS
+
+PROCESS_NAMES = ("camera", "inference", "logger")
+
+
+class ConfigError(ValueError):
+    pass
+
+
+# ----------------------------------------------------------------------------- sections
+@dataclass
+class TaskInfo:
+    name: str = "unnamed"
+    description: str = ""
+
+
+@dataclass
+class RigConfig:
+    rate_hz: float = 10.0                  # the world step
+    processes: list[str] = field(default_factory=lambda: list(PROCESS_NAMES))
+    status_rate_hz: float = 10.0
+
+
+@dataclass
+class SafetyConfig:
+    # OpenArm 1 defaults: well under the motors' peaks (DM8009 54, DM4340 28, DM4310 10 N·m).
+    torque_clamp_nm: list[float] = field(default_factory=lambda: [6.0, 6.0, 4.0, 4.0, 1.5, 1.5, 1.5, 1.0])
+    staleness_ms: float = 50.0             # a TorqueCommand older than this fades out
+    degraded_after_misses: int = 2         # 1 miss holds the last target; this many → DEGRADED
+    recover_after_ok: int = 3              # on-time predictions in a row to return to RUN
+    heartbeat_timeout_ms: float = 500.0    # a later heartbeat means a hung process → SAFE
+    startup_grace_s: float = 15.0          # time allowed for processes to come up
+
+
+@dataclass
+class FeedbackConfig:
+    enabled: bool = True
+
+
+@dataclass
+class CameraConfig:
+    name: str = "head"
+    source: str = "pattern"                # "pattern", a device index "0", a file path or a URL
+    width: int = 128
+    height: int = 128
+    fps: float = 10.0
+    jpeg_quality: int = 85
+    reopen_after_s: float = 2.0            # no frame for this long: report and reopen
+
+
+@dataclass
+class ReplayConfig:
+    episode: str = "data/episodes/replay_demo.mcap"
+    camera_topic: str = "/camera/head/image"
+    torque_topic: str = "/follower/state"
+    loop: bool = True
+
+
+@dataclass
+class InferenceConfig:
+    predictor: str = "replay"              # replay (physics and learned come later)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+
+
+@dataclass
+class LoggerConfig:
+    out: str = "runs"                      # episodes go to <out>/<task>_<time>/
+    autostart: bool = True                 # start an episode at launch
+    flush_interval_s: float = 0.5
+
+
+@dataclass
+class TaskConfig:
+    task: TaskInfo = field(default_factory=TaskInfo)
+    rig: RigConfig = field(default_factory=RigConfig)
+    transport: TransportConfig = field(default_factory=TransportConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    source_path: str = ""                  # where it was loaded from (not a TOML key)
+
+    def validate(self, where: str) -> None:
+        def bad(key, why):
+            raise ConfigError(f"{where}: {key}: {why}")
+
+        clamps = self.safety.torque_clamp_nm
+        if len(clamps) != N_JOINTS:
+            bad("[safety] torque_clamp_nm", f"expected {N_JOINTS} numbers, got {len(clamps)}")
+        if any(not math.isfinite(c) or c < 0 for c in clamps):
+            bad("[safety] torque_clamp_nm", "every clamp must be a finite number ≥ 0")
+        if not 0.1 <= self.rig.rate_hz <= 1000:
+            bad("[rig] rate_hz", f"{self.rig.rate_hz} outside [0.1, 1000]")
+        for name in self.rig.processes:
+            if name not in PROCESS_NAMES:
+                bad("[rig] processes", f"unknown process {name!r} (known: {', '.join(PROCESS_NAMES)})")
+        if self.safety.staleness_ms <= 0:
+            bad("[safety] staleness_ms", "must be > 0")
+        if self.safety.degraded_after_misses < 1:
+            bad("[safety] degraded_after_misses", "must be ≥ 1")
+        if not 1 <= self.camera.jpeg_quality <= 100:
+            bad("[camera] jpeg_quality", "must be in [1, 100]")
+        if self.camera.width < 8 or self.camera.height < 8:
+            bad("[camera] width/height", "must be ≥ 8 pixels")
+        if self.camera.fps <= 0:
+            bad("[camera] fps", "must be > 0")
+        if self.inference.predictor not in ("replay",):
+            bad("[inference] predictor", f"unknown predictor {self.inference.predictor!r} (known: replay)")
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rig.rate_hz
+
+    def resolve(self, path: str) -> Path:
+        """A path from the config: absolute, or relative to the repository root."""
+        p = Path(path).expanduser()
+        return p if p.is_absolute() else REPO_ROOT / p
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# ----------------------------------------------------------------------------- loading
+def _convert(tp, value, key: str):
+    """Check `value` against the annotation `tp`, converting ints to floats where asked."""
+    origin = typing.get_origin(tp)
+    if origin is list:
+        (item,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise ConfigError(f"{key}: expected a list, got {type(value).__name__}")
+        return [_convert(item, v, f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin is dict or tp is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}: expected a table, got {type(value).__name__}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, (str, int)) or isinstance(value, bool):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return str(value)
+    raise ConfigError(f"{key}: unsupported type {tp}")
+
+
+def _key(section: str, key: str) -> str:
+    return f"[{section}] {key}" if section else key
+
+
+def _unwrap_optional(tp):
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return args[0]
+    return tp
+
+
+def _walk_keys(cls, data, section=""):
+    """Build dataclass `cls` from a TOML table; nested tables are named [a.b] in errors."""
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls) if f.name != "source_path"}
+    kwargs = {}
+    for key, value in data.items():
+        if key not in known:
+            raise ConfigError(f"{_key(section, key)}: unknown key (known: {', '.join(sorted(known))})")
+        tp = _unwrap_optional(hints[key])
+        sub = f"{section}.{key}" if section else key
+        if value is None and tp is not hints[key]:  # an optional table left out (JSON null)
+            kwargs[key] = None
+            continue
+        if dataclasses.is_dataclass(tp):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{_key(section, key)}: expected a table, got {type(value).__name__}")
+            kwargs[key] = _walk_keys(tp, value, sub)
+        else:
+            kwargs[key] = _convert(tp, value, _key(section, key))
+    return cls(**kwargs)
+
+
+def task_path(task: str) -> Path:
+    """A task name (configs/tasks/<task>.toml) or a path to a .toml/.json file."""
+    p = Path(task)
+    if p.suffix in (".toml", ".json"):
+        return p
+    return TASKS / f"{task}.toml"
+
+
+def load_task(task: str, overrides: dict | None = None) -> TaskConfig:
+    path = task_path(task)
+    where = str(path)
+    if not path.exists():
+        known = sorted(p.stem for p in TASKS.glob("*.toml"))
+        raise ConfigError(f"{where}: no such task config (tasks here: {', '.join(known) or 'none'})")
+    try:
+        text = path.read_text()
+        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{where}: cannot read: {exc}") from None
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{where}: not valid {path.suffix[1:].upper()}: {exc}") from None
+    data.pop("source_path", None)
+    for dotted, value in (overrides or {}).items():
+        *parents, leaf = dotted.split(".")
+        node = data
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    try:
+        cfg = _walk_keys(TaskConfig, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    except TypeError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    cfg.validate(where)
+    cfg.source_path = str(path)
+    return cfg
+
+
+def save_resolved(cfg: TaskConfig, path: Path) -> None:
+    """Write the resolved config as JSON (what children of the supervisor load)."""
+    data = cfg.to_dict()
+    data.pop("source_path", None)
+    path.write_text(json.dumps(data, indent=2))
+
+
+__all__ = [
+    "CameraConfig", "ConfigError", "InferenceConfig", "LoggerConfig", "PROCESS_NAMES",
+    "ReplayConfig", "RigConfig", "SafetyConfig", "TaskConfig", "TlsConfig", "TransportConfig",
+    "load_task", "save_resolved", "task_path",
+]

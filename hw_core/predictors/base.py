@@ -1,0 +1,51 @@
+"""The predictor interface of the inference process.
+
+One `step(action)` is one world step: the newest commanded joint positions a_{k-1} in, the
+next frame and the 8 joint torques out, from one call (for the learned model: one forward
+pass). Backends: `replay` (a recorded episode), later `physics` and `learned`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class PredictorError(RuntimeError):
+    pass
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    frame: bytes          # encoded image
+    frame_format: str     # "jpeg" or "png"
+    width: int
+    height: int
+    tau: np.ndarray       # (8,) N·m, joint order joint1..7, gripper
+
+
+class Predictor(ABC):
+    name: str = "predictor"
+    model_id: str = ""
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Back to the initial context (an episode start)."""
+
+    @abstractmethod
+    def step(self, action_q: np.ndarray) -> StepOutput:
+        """One world step from the newest commanded joint positions (8,)."""
+
+
+def make_predictor(cfg) -> Predictor:
+    """The backend a task config names ([inference] predictor)."""
+    name = cfg.inference.predictor
+    if name == "replay":
+        from hw_core.predictors.replay import ReplayPredictor
+
+        r = cfg.inference.replay
+        return ReplayPredictor(cfg.resolve(r.episode), r.camera_topic, r.torque_topic,
+                               rate_hz=cfg.rig.rate_hz, loop=r.loop)
+    raise PredictorError(f"unknown predictor {name!r} (set [inference] predictor)")

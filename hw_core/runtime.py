@@ -1,0 +1,158 @@
+"""Process runtime: what every HapticWorld process shares.
+
+A process is a recipe:
+
+    with ProcessRuntime("camera", cfg) as rt:
+        pub = rt.transport.publisher(topics.camera_image("head"))
+        for cycle in rt.loop(rate_hz=10):
+            pub.put(...)
+
+The runtime holds the zenoh session and a liveliness token (`alive/<name>`), publishes a
+heartbeat from the main loop (so a hung loop is seen as hung, not merely alive), turns
+SIGTERM/SIGINT into a clean stop (the loop ends, files close, tokens are undeclared), and
+runs loops on the monotonic clock, counting overruns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+from hw_core import topics
+from hw_core.clock import mono_s, sleep_until_mono
+from hw_core.config import ConfigError, TaskConfig, load_task
+from hw_core.supervision import RateMeter
+from hw_core.transport import Transport
+from schemas import Heartbeat
+
+HEARTBEAT_PERIOD_S = 0.1
+
+
+@dataclass
+class Cycle:
+    index: int
+    t: float          # monotonic time this cycle was scheduled for (s)
+    now: float        # monotonic time it actually started (s)
+
+
+class LoopTimer:
+    """Fixed-rate schedule on the monotonic clock. A cycle that starts a whole period late
+    counts as an overrun and the schedule restarts from now (no burst of catch-up cycles)."""
+
+    def __init__(self, rate_hz: float):
+        self.period = 1.0 / rate_hz
+        self.overruns = 0
+        self.cycles = 0
+        self._next = mono_s()
+        self._rate = RateMeter(window_s=2.0)
+
+    def wait(self) -> Cycle:
+        sleep_until_mono(self._next)
+        now = mono_s()
+        scheduled = self._next
+        if now - self._next > self.period:
+            self.overruns += 1
+            self._next = now
+            scheduled = now
+        self._next += self.period
+        self.cycles += 1
+        self._rate.add(now)
+        return Cycle(self.cycles, scheduled, now)
+
+    @property
+    def rate_hz(self) -> float:
+        return self._rate.rate_hz
+
+
+class ProcessRuntime:
+    def __init__(self, name: str, cfg: TaskConfig, is_hub: bool = False):
+        self.name = name
+        self.cfg = cfg
+        self.stop_requested = False
+        self.health_state = "ok"
+        self.health_message = ""
+        self.log = logging.getLogger(f"hw.{name}")
+        self._started = mono_s()
+        self._last_heartbeat = 0.0
+        self._timer: LoopTimer | None = None
+        self._previous_handlers = {
+            sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGTERM, signal.SIGINT)
+        }
+        self.transport = Transport(cfg.transport, source=name, is_hub=is_hub)
+        self._heartbeat_pub = self.transport.publisher(topics.heartbeat(name))
+        self.transport.liveliness_token(name)
+
+    def _on_signal(self, signum, frame) -> None:
+        self.stop_requested = True
+
+    def set_health(self, state: str, message: str = "") -> None:
+        """Report ok / warn / error in the heartbeat (the supervisor shows it)."""
+        if (state, message) != (self.health_state, self.health_message) and state != "ok":
+            self.log.warning("%s: %s", state, message)
+        self.health_state, self.health_message = state, message[:512]
+
+    def heartbeat(self, force: bool = False) -> None:
+        now = mono_s()
+        if not force and now - self._last_heartbeat < HEARTBEAT_PERIOD_S:
+            return
+        self._last_heartbeat = now
+        timer = self._timer
+        self._heartbeat_pub.put(Heartbeat(
+            process=self.name, pid=os.getpid(), state=self.health_state,
+            message=self.health_message, loop_hz=timer.rate_hz if timer else 0.0,
+            overruns=timer.overruns if timer else 0, dropped_messages=self.transport.drops.total,
+            uptime_s=now - self._started,
+        ))
+
+    def loop(self, rate_hz: float) -> Iterator[Cycle]:
+        """Cycles at `rate_hz` until a stop is requested; heartbeats on the way."""
+        self._timer = LoopTimer(rate_hz)
+        while not self.stop_requested:
+            cycle = self._timer.wait()
+            self.heartbeat()
+            yield cycle
+
+    @property
+    def overruns(self) -> int:
+        return self._timer.overruns if self._timer else 0
+
+    def close(self) -> None:
+        try:
+            self.transport.close()
+        finally:
+            for sig, handler in self._previous_handlers.items():
+                signal.signal(sig, handler)
+
+    def __enter__(self) -> "ProcessRuntime":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def process_args(name: str, argv=None) -> tuple[TaskConfig, argparse.Namespace]:
+    """The command line every process takes: a task (or resolved JSON) config and a run dir."""
+    parser = argparse.ArgumentParser(prog=f"hapticworld-{name}")
+    parser.add_argument("--config", required=True, help="task name, task .toml or resolved .json")
+    parser.add_argument("--run-dir", default=".", help="where this run's files go")
+    args = parser.parse_args(argv)
+    setup_logging(name)
+    try:
+        cfg = load_task(args.config)
+    except ConfigError as exc:
+        sys.exit(f"{name}: {exc}")
+    args.run_dir = Path(args.run_dir)
+    return cfg, args
+
+
+def setup_logging(name: str) -> None:
+    logging.basicConfig(
+        level=os.environ.get("HW_LOG_LEVEL", "INFO"), stream=sys.stderr,
+        format=f"%(asctime)s {name} %(levelname)s %(message)s",
+    )

@@ -1,0 +1,161 @@
+"""The supervisor's policy, pure (no zenoh, no processes): deadlines, health, the mode.
+
+DESIGN.md's safety rules, in order of precedence:
+- an e-stop disables feedback at once and latches (ESTOP) until released;
+- a dead or hung process (liveliness lost, heartbeat late) or a process reporting an error
+  → SAFE (no feedback) until it is back;
+- one missed deadline holds the last target (still RUN); `degraded_after_misses` in a row
+  → DEGRADED (feedback fades to zero); `recover_after_ok` on-time predictions → RUN.
+Before every required process is up and the first prediction arrived the mode is STARTING
+(no feedback); past the start-up grace it is SAFE, with the reason.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+from hw_core.config import SafetyConfig
+
+
+def percentile(values: list[float], q: float) -> float:
+    if not values:
+        return 0.0
+    ordered = sorted(values)
+    index = min(len(ordered) - 1, max(0, round(q / 100 * (len(ordered) - 1))))
+    return ordered[index]
+
+
+class RateMeter:
+    """Events per second over a sliding window of monotonic times."""
+
+    def __init__(self, window_s: float = 2.0):
+        self.window_s = window_s
+        self._times: deque[float] = deque()
+
+    def add(self, t: float) -> None:
+        self._times.append(t)
+        while self._times[-1] - self._times[0] > self.window_s:
+            self._times.popleft()
+
+    @property
+    def rate_hz(self) -> float:
+        w = self._times
+        return (len(w) - 1) / (w[-1] - w[0]) if len(w) > 1 and w[-1] > w[0] else 0.0
+
+
+@dataclass
+class ProcessHealth:
+    alive: bool = False                # liveliness token present
+    last_heartbeat: float | None = None  # monotonic s
+    state: str = "ok"                  # from the heartbeat: ok / warn / error
+    message: str = ""
+    restarts: int = 0
+
+
+@dataclass
+class Supervision:
+    safety: SafetyConfig
+    required: list[str]
+    started_at: float
+    period_s: float
+    estop: bool = False
+    deadline_misses: int = 0
+    consecutive_misses: int = 0
+    ok_streak: int = 0
+    degraded: bool = False
+    first_prediction: bool = False
+    health: dict[str, ProcessHealth] = field(default_factory=dict)
+    latencies_ms: list[float] = field(default_factory=list)
+    _pending: dict[int, float] = field(default_factory=dict)   # step → deadline (mono s)
+    _arrived: dict[int, float] = field(default_factory=dict)   # step → arrival (mono s)
+    _tick_time: dict[int, float] = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name in self.required:
+            self.health.setdefault(name, ProcessHealth())
+
+    # ---- the world step
+    def tick_published(self, step: int, now: float) -> None:
+        self._pending[step] = now + self.period_s
+        self._tick_time[step] = now
+
+    def prediction_arrived(self, step: int, now: float) -> None:
+        if step in self._pending and step not in self._arrived:
+            self._arrived[step] = now
+            self.latencies_ms.append((now - self._tick_time[step]) * 1000.0)
+            del self.latencies_ms[:-200]
+            self.first_prediction = True
+
+    def check_deadlines(self, now: float) -> list[int]:
+        """Settle every step whose deadline has passed; returns the steps that missed."""
+        missed = []
+        for step in sorted(self._pending):
+            deadline = self._pending[step]
+            if deadline > now:
+                break
+            arrived = self._arrived.pop(step, None)
+            del self._pending[step]
+            self._tick_time.pop(step, None)
+            if arrived is not None and arrived <= deadline:
+                self.consecutive_misses = 0
+                self.ok_streak += 1
+                if self.ok_streak >= self.safety.recover_after_ok:
+                    self.degraded = False
+            elif self.first_prediction:  # before the first prediction it is start-up, not a miss
+                missed.append(step)
+                self.deadline_misses += 1
+                self.consecutive_misses += 1
+                self.ok_streak = 0
+                if self.consecutive_misses >= self.safety.degraded_after_misses:
+                    self.degraded = True
+        return missed
+
+    # ---- process health
+    def heartbeat(self, process: str, state: str, message: str, now: float) -> None:
+        health = self.health.setdefault(process, ProcessHealth())
+        health.last_heartbeat, health.state, health.message = now, state, message
+
+    def set_alive(self, alive: set[str]) -> None:
+        for name, health in self.health.items():
+            health.alive = name in alive
+
+    def unhealthy(self, now: float) -> list[str]:
+        """'name: why' for each required process that is dead, hung or in error."""
+        timeout = self.safety.heartbeat_timeout_ms / 1000.0
+        out = []
+        for name in self.required:
+            h = self.health[name]
+            if not h.alive:
+                out.append(f"{name}: not running")
+            elif h.last_heartbeat is None or now - h.last_heartbeat > timeout:
+                out.append(f"{name}: heartbeat late (hung?)")
+            elif h.state == "error":
+                out.append(f"{name}: {h.message or 'error'}")
+        return out
+
+    # ---- the mode
+    def mode(self, now: float) -> tuple[str, str]:
+        if self.estop:
+            return "ESTOP", "e-stop pressed"
+        bad = self.unhealthy(now)
+        starting = now - self.started_at < self.safety.startup_grace_s
+        if bad:
+            return ("STARTING" if starting and not self.first_prediction else "SAFE"), "; ".join(bad)
+        if not self.first_prediction:
+            if starting:
+                return "STARTING", "waiting for the first prediction"
+            return "SAFE", "no prediction has arrived"
+        if self.degraded:
+            return "DEGRADED", f"{self.consecutive_misses} deadline misses in a row"
+        if self.consecutive_misses:
+            return "RUN", "holding the last target (one missed deadline)"
+        return "RUN", ""
+
+    @property
+    def latency_p50_ms(self) -> float:
+        return percentile(self.latencies_ms, 50)
+
+    @property
+    def latency_p99_ms(self) -> float:
+        return percentile(self.latencies_ms, 99)

@@ -1,0 +1,302 @@
+"""Zenoh transport: the only module of the project that touches zenoh.
+
+- `TransportConfig`: how a process joins the rig. The default binds 127.0.0.1 only, with
+  multicast scouting off; every process listens on an ephemeral loopback port and connects
+  to the rig's hub endpoint (held by the supervisor), and gossip lets peers link directly.
+  A LAN setup names its endpoints (and TLS, see `TlsConfig`) in its config file.
+- `Transport`: one zenoh session per process, with typed publishers/subscribers over
+  `schemas/`. Malformed payloads are dropped, counted per topic and logged once per
+  interval, never raised into the caller.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from dataclasses import dataclass, field
+from typing import Iterator
+
+import zenoh
+
+from hw_core.clock import mono_s, stamp_ns
+from hw_core.topics import ALIVE_PREFIX, QoS, Topic, topic_for
+from schemas import Header, Message, SchemaError
+
+log = logging.getLogger("hw.transport")
+
+DEFAULT_HUB = "tcp/127.0.0.1:7447"
+DROP_LOG_INTERVAL_S = 5.0
+FIFO_CAPACITY = 4096  # lossless subscribers: ~40 s of a 100 Hz topic before backpressure
+
+
+@dataclass
+class TlsConfig:
+    """Mutual-TLS material for LAN endpoints (`tls/host:port`)."""
+
+    root_ca_certificate: str
+    certificate: str
+    private_key: str
+
+
+@dataclass
+class TransportConfig:
+    rig: str = "local"
+    hub: str = DEFAULT_HUB                # the endpoint every process connects to
+    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    connect: list[str] = field(default_factory=list)  # extra endpoints (LAN peers)
+    multicast_scouting: bool = False
+    lease_ms: int = 2000                  # link lease: a silent peer is dropped after this
+    tls: TlsConfig | None = None
+    access_control: dict | None = None    # zenoh `access_control` block, verbatim
+
+    def zenoh_config(self, is_hub: bool = False) -> zenoh.Config:
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", '"peer"')
+        cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        listen = list(self.listen)
+        connect = list(self.connect)
+        if is_hub:
+            listen = [self.hub] + [e for e in listen if not e.endswith(":0")]
+        else:
+            connect = [self.hub] + connect
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
+        cfg.insert_json5("connect/endpoints", json.dumps(connect))
+        # Keep retrying the hub instead of failing when a process starts before it.
+        cfg.insert_json5("connect/exit_on_failure", "false")
+        cfg.insert_json5("transport/link/tx/lease", str(self.lease_ms))
+        cfg.insert_json5("transport/link/tx/keep_alive", "4")
+        if self.tls is not None:
+            tls = {
+                "root_ca_certificate": self.tls.root_ca_certificate,
+                "listen_private_key": self.tls.private_key,
+                "listen_certificate": self.tls.certificate,
+                "connect_private_key": self.tls.private_key,
+                "connect_certificate": self.tls.certificate,
+                "enable_mtls": True,
+            }
+            cfg.insert_json5("transport/link/tls", json.dumps(tls))
+        if self.access_control is not None:
+            cfg.insert_json5("access_control", json.dumps(self.access_control))
+        return cfg
+
+
+class DropCounter:
+    """Malformed payloads per topic, logged at most once per interval."""
+
+    def __init__(self, interval_s: float = DROP_LOG_INTERVAL_S):
+        self.counts: dict[str, int] = {}
+        self._interval_s = interval_s
+        self._last_log = 0.0
+        self._lock = threading.Lock()
+
+    def add(self, topic: str, error: Exception) -> None:
+        with self._lock:
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+            now = mono_s()
+            if now - self._last_log >= self._interval_s:
+                self._last_log = now
+                log.warning("dropped malformed messages %s (latest on %s: %s)",
+                            dict(self.counts), topic, error)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+class Publisher:
+    """Publishes one topic's messages, filling the header (seq, source, stamp)."""
+
+    def __init__(self, transport: "Transport", topic: Topic):
+        self.topic = topic
+        self._source = transport.source
+        self._seq = 0
+        lossless = topic.qos is QoS.LOSSLESS
+        self._pub = transport.session.declare_publisher(
+            transport.key(topic.name),
+            congestion_control=zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP,
+            express=not lossless,
+            priority=zenoh.Priority.DATA if lossless else zenoh.Priority.REAL_TIME,
+        )
+
+    def put(self, msg: Message) -> Message:
+        if not isinstance(msg, self.topic.msg_type):
+            raise TypeError(f"{self.topic.name} carries {self.topic.msg_type.__name__}, "
+                            f"not {type(msg).__name__}")
+        self._seq += 1
+        msg = msg.with_header(Header(seq=self._seq, source=self._source, stamp_ns=stamp_ns()))
+        self._pub.put(msg.encode())
+        return msg
+
+    def put_raw(self, payload: bytes) -> None:
+        """Publish bytes as they are (tests and fault injection only)."""
+        self._pub.put(payload)
+
+    def close(self) -> None:
+        self._pub.undeclare()
+
+
+class Subscriber:
+    """Typed subscriber. `latest()` for control paths, `drain()` for every message."""
+
+    def __init__(self, transport: "Transport", topic: Topic, keep_all: bool | None = None):
+        self.topic = topic
+        self._drops = transport.drops
+        keep_all = topic.qos is QoS.LOSSLESS if keep_all is None else keep_all
+        handler = zenoh.handlers.FifoChannel(FIFO_CAPACITY) if keep_all else zenoh.handlers.RingChannel(1)
+        self._sub = transport.session.declare_subscriber(transport.key(topic.name), handler)
+        self.received = 0
+
+    def _decode(self, sample) -> Message | None:
+        try:
+            msg = self.topic.msg_type.decode(sample.payload.to_bytes())
+        except SchemaError as exc:
+            self._drops.add(self.topic.name, exc)
+            return None
+        self.received += 1
+        return msg
+
+    def drain(self, limit: int = 100_000) -> list[Message]:
+        """Every valid message received since the last call (oldest first)."""
+        out = []
+        for _ in range(limit):
+            sample = self._sub.try_recv()
+            if sample is None:
+                break
+            msg = self._decode(sample)
+            if msg is not None:
+                out.append(msg)
+        return out
+
+    def latest(self) -> Message | None:
+        """The newest valid message received since the last call, or None."""
+        msgs = self.drain()
+        return msgs[-1] if msgs else None
+
+    def recv(self, timeout_s: float) -> Message | None:
+        """Wait up to `timeout_s` for one valid message."""
+        deadline = mono_s() + timeout_s
+        while True:
+            msgs = self.drain(limit=1)
+            if msgs:
+                return msgs[0]
+            if mono_s() >= deadline:
+                return None
+            threading.Event().wait(0.002)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class RawSubscriber:
+    """Every payload on a wildcard family, typed by its concrete topic (the logger's input).
+
+    Yields (relative topic, message); payloads that do not decode as their topic's type are
+    counted and dropped."""
+
+    def __init__(self, transport: "Transport", pattern: str):
+        self._prefix_len = len(transport.key(""))
+        self._drops = transport.drops
+        self._sub = transport.session.declare_subscriber(
+            transport.key(pattern), zenoh.handlers.FifoChannel(FIFO_CAPACITY))
+
+    def drain(self, limit: int = 100_000) -> Iterator[tuple[str, Message]]:
+        for _ in range(limit):
+            sample = self._sub.try_recv()
+            if sample is None:
+                return
+            name = str(sample.key_expr)[self._prefix_len:]
+            topic = topic_for(name)
+            if topic is None:
+                self._drops.add(name, SchemaError("unknown topic"))
+                continue
+            try:
+                yield name, topic.msg_type.decode(sample.payload.to_bytes())
+            except SchemaError as exc:
+                self._drops.add(name, exc)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class LivelinessWatch:
+    """Which processes hold a liveliness token `hw/<rig>/alive/<process>`, right now."""
+
+    def __init__(self, transport: "Transport"):
+        self._prefix = transport.key(f"{ALIVE_PREFIX}/")
+        self.alive: set[str] = set()
+        self._lock = threading.Lock()
+        self._sub = transport.session.liveliness().declare_subscriber(
+            transport.key(f"{ALIVE_PREFIX}/*"), self._on_sample, history=True)
+
+    def _on_sample(self, sample) -> None:
+        name = str(sample.key_expr)[len(self._prefix):]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(name)
+            else:
+                self.alive.discard(name)
+
+    def snapshot(self) -> set[str]:
+        with self._lock:
+            return set(self.alive)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class Transport:
+    """One process's zenoh session on a rig."""
+
+    def __init__(self, config: TransportConfig, source: str, is_hub: bool = False):
+        self.config = config
+        self.source = source
+        self.drops = DropCounter()
+        try:
+            self.session = zenoh.open(config.zenoh_config(is_hub=is_hub))
+        except zenoh.ZError as exc:
+            where = config.hub if is_hub else ", ".join(config.listen)
+            raise TransportError(f"cannot open the zenoh session on {where}: {exc} "
+                                 f"(is another rig using that port? set [transport] hub)") from None
+        self._closables: list = []
+
+    def key(self, name: str) -> str:
+        return f"hw/{self.config.rig}/{name}"
+
+    def publisher(self, topic: Topic) -> Publisher:
+        pub = Publisher(self, topic)
+        self._closables.append(pub)
+        return pub
+
+    def subscriber(self, topic: Topic, keep_all: bool | None = None) -> Subscriber:
+        sub = Subscriber(self, topic, keep_all)
+        self._closables.append(sub)
+        return sub
+
+    def raw_subscriber(self, pattern: str) -> RawSubscriber:
+        sub = RawSubscriber(self, pattern)
+        self._closables.append(sub)
+        return sub
+
+    def liveliness_token(self, process: str):
+        token = self.session.liveliness().declare_token(self.key(f"{ALIVE_PREFIX}/{process}"))
+        self._closables.append(token)
+        return token
+
+    def liveliness_watch(self) -> LivelinessWatch:
+        watch = LivelinessWatch(self)
+        self._closables.append(watch)
+        return watch
+
+    def close(self) -> None:
+        for item in reversed(self._closables):
+            try:
+                item.undeclare() if hasattr(item, "undeclare") else item.close()
+            except Exception:  # closing twice or after the session died: nothing to free
+                pass
+        self._closables.clear()
+        self.session.close()
+
+
+class TransportError(RuntimeError):
+    pass

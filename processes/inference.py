@@ -1,0 +1,60 @@
+"""Inference process: on every Tick, one predictor step from the newest command.
+
+The action is the newest leader state (teleoperation inside the model) or, when a policy
+drives, the newest follower command; before either arrives, the predictor's own start.
+"""
+
+import sys
+import time
+
+import numpy as np
+
+from hw_core import topics
+from hw_core.clock import mono_s
+from hw_core.predictors import PredictorError, make_predictor
+from hw_core.runtime import ProcessRuntime, process_args
+from schemas import N_JOINTS, Prediction
+
+
+def main(argv=None) -> int:
+    cfg, _ = process_args("inference", argv)
+    with ProcessRuntime("inference", cfg) as rt:
+        try:
+            predictor = make_predictor(cfg)
+        except PredictorError as exc:
+            rt.set_health("error", str(exc))
+            rt.heartbeat(force=True)
+            rt.log.error("%s", exc)
+            time.sleep(0.5)  # let the heartbeat carry the reason to the supervisor
+            return 2
+        ticks = rt.transport.subscriber(topics.WORLD_TICK, keep_all=True)
+        leader = rt.transport.subscriber(topics.LEADER_STATE)
+        policy = rt.transport.subscriber(topics.FOLLOWER_CMD)
+        events = rt.transport.subscriber(topics.EPISODE_EVENT)
+        pub = rt.transport.publisher(topics.WORLD_PREDICTION)
+        action = np.zeros(N_JOINTS)
+        rt.log.info("predictor %s (%s) ready", predictor.name, predictor.model_id)
+        # Poll fast so that a Tick is answered within ~2 ms of its arrival.
+        for cycle in rt.loop(500.0):
+            for event in events.drain():
+                if event.kind in ("reset", "start"):
+                    predictor.reset()
+            newest = leader.latest() or policy.latest()
+            if newest is not None:
+                action = np.asarray(newest.q)
+            tick_list = ticks.drain()
+            if not tick_list:
+                continue
+            tick = tick_list[-1]  # a late process skips stale ticks rather than queue up
+            t0 = mono_s()
+            out = predictor.step(action)
+            latency_ms = (mono_s() - t0) * 1000.0
+            pub.put(Prediction(step=tick.step, frame_format=out.frame_format, width=out.width,
+                               height=out.height, frame=out.frame, tau_hat=out.tau,
+                               action=action, latency_ms=latency_ms,
+                               predictor=predictor.name, model_id=predictor.model_id))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,100 @@
+"""Logger process: every topic of the rig → one MCAP file per episode.
+
+Lossless input (a FIFO subscriber on `hw/<rig>/**`; LOSSLESS topics are published with
+congestion BLOCK), chunks flushed at least every second, episode boundaries from
+`episode/event`. A write error (disk full, unwritable path) is reported as an error in the
+heartbeat, which puts the supervisor in SAFE; what was already flushed stays on disk.
+"""
+
+import json
+import sys
+import time
+
+from hw_core import topics
+from hw_core.clock import stamp_ns
+from hw_core.data.episode_writer import EpisodeWriteError, EpisodeWriter
+from hw_core.runtime import ProcessRuntime, process_args
+from hw_core.version import software_version
+from schemas import EpisodeEvent
+from schemas.logform import log_records
+
+
+def episode_metadata(cfg, episode_id: str) -> dict[str, str]:
+    inference = cfg.inference
+    model_id = (f"replay:{inference.replay.episode}" if inference.predictor == "replay"
+                else inference.predictor)
+    return {
+        "task": cfg.task.name,
+        "episode": episode_id,
+        "config": json.dumps({k: v for k, v in cfg.to_dict().items() if k != "source_path"}),
+        "model_id": model_id,
+        "predictor": inference.predictor,
+        "software_version": software_version(),
+        "started_ns": str(stamp_ns()),
+    }
+
+
+def main(argv=None) -> int:
+    cfg, _ = process_args("logger", argv)
+    out_dir = cfg.resolve(cfg.logger.out)
+    with ProcessRuntime("logger", cfg) as rt:
+        inbox = rt.transport.raw_subscriber("**")
+        writer: EpisodeWriter | None = None
+        count = 0
+
+        def open_episode(name: str = "") -> EpisodeWriter | None:
+            nonlocal count
+            count += 1
+            episode_id = name or f"{cfg.task.name}_{time.strftime('%Y%m%d-%H%M%S')}_{count:03d}"
+            path = out_dir / f"{episode_id}.mcap"
+            try:
+                out_dir.mkdir(parents=True, exist_ok=True)
+                w = EpisodeWriter(path, episode_metadata(cfg, episode_id),
+                                  flush_interval_s=cfg.logger.flush_interval_s)
+            except (OSError, EpisodeWriteError) as exc:
+                rt.set_health("error", f"cannot write episodes to {out_dir}: {exc}")
+                return None
+            rt.log.info("episode %s → %s", episode_id, path)
+            return w
+
+        def close_episode(w: EpisodeWriter | None) -> None:
+            if w is None:
+                return
+            try:
+                w.close()
+            except EpisodeWriteError as exc:
+                rt.set_health("error", str(exc))
+
+        if cfg.logger.autostart:
+            writer = open_episode()
+        for cycle in rt.loop(50.0):
+            for name, msg in inbox.drain():
+                if isinstance(msg, EpisodeEvent):
+                    if msg.kind == "start":
+                        close_episode(writer)
+                        writer = open_episode(msg.episode)
+                if writer is None:
+                    continue
+                now = stamp_ns()
+                try:
+                    for record in log_records(f"/{name}", msg):
+                        writer.write(record, log_time_ns=now, publish_time_ns=msg.header.stamp_ns)
+                except EpisodeWriteError as exc:
+                    rt.set_health("error", str(exc))
+                    writer = None
+                    continue
+                if isinstance(msg, EpisodeEvent) and msg.kind == "stop":
+                    close_episode(writer)
+                    writer = None
+            if writer is not None:
+                try:
+                    writer.maybe_flush()
+                except EpisodeWriteError as exc:
+                    rt.set_health("error", str(exc))
+                    writer = None
+        close_episode(writer)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

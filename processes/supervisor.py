@@ -1,0 +1,122 @@
+"""Supervisor: starts the rig's processes, drives the 10 Hz world step, enforces the policy.
+
+Each cycle (200 Hz, so deadlines are judged to ~5 ms):
+  publish Tick(k) when step k is due → note Predictions as they arrive → settle passed
+  deadlines → read heartbeats, liveliness and operator commands → restart crashed children
+  → publish SystemStatus and print the status line.
+The mode rules live in hw_core/supervision.py.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from hw_core import topics
+from hw_core.clock import mono_s, stamp_ns
+from hw_core.config import TaskConfig, save_resolved
+from hw_core.procman import Child, process_argv, stop_all
+from hw_core.runtime import ProcessRuntime
+from hw_core.status_line import StatusLine
+from hw_core.supervision import RateMeter, Supervision
+from schemas import EpisodeEvent, Heartbeat, SystemStatus, Tick
+
+CYCLE_HZ = 200.0
+
+
+def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    resolved = run_dir / "config.json"
+    save_resolved(cfg, resolved)
+    names = list(cfg.rig.processes)
+    children = [Child(n, process_argv(n, resolved, run_dir), run_dir / "logs" / f"{n}.log")
+                for n in names]
+    status_line = StatusLine()
+    with ProcessRuntime("supervisor", cfg, is_hub=True) as rt:
+        t = rt.transport
+        tick_pub = t.publisher(topics.WORLD_TICK)
+        status_pub = t.publisher(topics.SUPERVISOR_STATUS)
+        event_pub = t.publisher(topics.EPISODE_EVENT)
+        predictions = t.subscriber(topics.WORLD_PREDICTION, keep_all=True)
+        heartbeats = t.raw_subscriber(topics.ALL_HEARTBEATS)
+        commands = t.subscriber(topics.OPERATOR_COMMAND, keep_all=True)
+        alive = t.liveliness_watch()
+
+        start = mono_s()
+        sup = Supervision(cfg.safety, required=names, started_at=start, period_s=cfg.period_s)
+        feedback_enabled = cfg.feedback.enabled
+        for child in children:
+            child.start()
+        status_line.note(f"run {cfg.task.name}: {', '.join(names)}; logs in {run_dir / 'logs'}")
+
+        step, next_tick = 0, start
+        tick_rate = RateMeter(window_s=2.0)
+        status_period, next_status = 1.0 / cfg.rig.status_rate_hz, start
+        for cycle in rt.loop(CYCLE_HZ):
+            now = cycle.now
+            if duration_s is not None and now - start >= duration_s:
+                break
+            if now >= next_tick:
+                tick_pub.put(Tick(step=step, deadline_ns=stamp_ns() + int(cfg.period_s * 1e9),
+                                  period_ns=int(cfg.period_s * 1e9)))
+                sup.tick_published(step, now)
+                tick_rate.add(now)
+                step += 1
+                next_tick += cfg.period_s
+                if next_tick < now:  # we fell behind (machine stalled): do not burst
+                    next_tick = now + cfg.period_s
+            for p in predictions.drain():
+                sup.prediction_arrived(p.step, mono_s())
+            sup.check_deadlines(mono_s())
+            for _, hb in heartbeats.drain():
+                if isinstance(hb, Heartbeat):
+                    sup.heartbeat(hb.process, hb.state, hb.message, now)
+            sup.set_alive(alive.snapshot())
+            for command in commands.drain():
+                if command.action == "estop":
+                    sup.estop = True
+                elif command.action == "release_estop":
+                    sup.estop = False
+                else:
+                    feedback_enabled = command.action == "feedback_on"
+                status_line.note(f"operator: {command.action}")
+            for child in children:
+                report = child.poll(now)
+                if report:
+                    status_line.note(report)
+                sup.health[child.name].restarts = child.restarts
+
+            if now >= next_status:
+                next_status = now + status_period
+                mode, reason = sup.mode(now)
+                status = SystemStatus(
+                    mode=mode, reason=reason[:256], step=step, tick_rate_hz=tick_rate.rate_hz,
+                    deadline_misses=sup.deadline_misses, consecutive_misses=sup.consecutive_misses,
+                    latency_p50_ms=sup.latency_p50_ms, latency_p99_ms=sup.latency_p99_ms,
+                    feedback_enabled=feedback_enabled, process_names=names,
+                    process_alive=[sup.health[n].alive for n in names],
+                    process_restarts=[sup.health[n].restarts for n in names])
+                status_pub.put(status)
+                status_line.show(now - start, status)
+
+        # Clean shutdown: SAFE first (feedback off everywhere), then the children.
+        mode, _ = sup.mode(mono_s())
+        status_pub.put(SystemStatus(
+            mode="SAFE", reason="supervisor stopping", step=step, tick_rate_hz=0.0,
+            deadline_misses=sup.deadline_misses, consecutive_misses=sup.consecutive_misses,
+            latency_p50_ms=sup.latency_p50_ms, latency_p99_ms=sup.latency_p99_ms,
+            feedback_enabled=False, process_names=names,
+            process_alive=[sup.health[n].alive for n in names],
+            process_restarts=[sup.health[n].restarts for n in names]))
+        event_pub.put(EpisodeEvent(kind="stop", episode="", note="supervisor stopping"))
+        rt.heartbeat(force=True)
+        time.sleep(0.3)  # let the logger record the stop before it is told to exit
+        stop_all(children)
+        status_line.finish(f"stopped after {mono_s() - start:.1f} s: {step} ticks, "
+                           f"{sup.deadline_misses} deadline misses, last mode {mode}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit("run the supervisor with `hapticworld run <task>`")

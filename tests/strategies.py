@@ -1,0 +1,47 @@
+"""Hypothesis strategies for valid messages, derived from the schemas' own field specs."""
+
+import math
+
+from hypothesis import strategies as st
+
+from schemas import Header
+from schemas.base import Bool, Bytes, Float, Int, ListOf, Str
+
+
+def for_spec(spec):
+    if isinstance(spec, Float):
+        lo = spec.lo if math.isfinite(spec.lo) else -1e12
+        hi = spec.hi if math.isfinite(spec.hi) else 1e12
+        return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+    if isinstance(spec, Int):
+        return st.integers(spec.lo, spec.hi)
+    if isinstance(spec, Bool):
+        return st.booleans()
+    if isinstance(spec, Str):
+        if spec.choices is not None:
+            return st.sampled_from(spec.choices)
+        return st.text(max_size=min(spec.max_len, 40))
+    if isinstance(spec, Bytes):
+        return st.binary(min_size=1, max_size=256)
+    if isinstance(spec, ListOf):
+        item = for_spec(spec.item)
+        if spec.length is not None:
+            return st.lists(item, min_size=spec.length, max_size=spec.length)
+        return st.lists(item, max_size=min(spec.max_len, 8))
+    raise TypeError(spec)
+
+
+headers = st.builds(Header, seq=st.integers(0, 2**63 - 1), source=st.text(max_size=64),
+                    stamp_ns=st.integers(0, 2**63 - 1))
+
+
+def messages(cls):
+    fields = {name: for_spec(spec) for name, spec in cls.FIELDS.items()}
+    if cls.__name__ == "SystemStatus":  # its parallel lists share one length
+        return st.integers(0, 6).flatmap(lambda n: st.builds(
+            cls, header=headers,
+            **{**fields,
+               "process_names": st.lists(st.text(max_size=20), min_size=n, max_size=n),
+               "process_alive": st.lists(st.booleans(), min_size=n, max_size=n),
+               "process_restarts": st.lists(st.integers(0, 10**9), min_size=n, max_size=n)}))
+    return st.builds(cls, header=headers, **fields)

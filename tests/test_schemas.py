@@ -1,0 +1,149 @@
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from schemas import (
+    CompressedImage, Header, JointState, Prediction, SchemaError, SystemStatus, TorqueCommand,
+    decode_any,
+)
+from schemas.base import REGISTRY
+from schemas.logform import log_records
+from tests.strategies import messages
+
+ALL_TYPES = sorted(REGISTRY.values(), key=lambda c: c.SCHEMA)
+
+
+def joint_state(**over):
+    fields = dict(role="leader", q=[0.1] * 8, dq=[0.0] * 8, tau=[0.5] * 8, tau_cmd=[0.0] * 8,
+                  motor_state=[1] * 8, enabled=True)
+    fields.update(over)
+    return JointState(**fields)
+
+
+def test_every_design_message_exists():
+    names = {c.__name__ for c in ALL_TYPES}
+    for required in ("JointState", "JointCommand", "TorqueCommand", "CompressedImage", "Tick",
+                     "Prediction", "SystemStatus", "EpisodeEvent"):
+        assert required in names
+
+
+@pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda c: c.__name__)
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_round_trip(cls, data):
+    msg = data.draw(messages(cls))
+    wire = msg.encode()
+    assert cls.decode(wire) == msg
+    assert decode_any(wire) == msg
+
+
+@pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda c: c.__name__)
+@settings(max_examples=150, deadline=None)
+@given(payload=st.binary(max_size=512))
+def test_arbitrary_bytes_decode_or_raise_schema_error(cls, payload):
+    try:
+        msg = cls.decode(payload)
+    except SchemaError:
+        return
+    assert isinstance(msg, cls)
+
+
+msgpack_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**64, 2**64 - 1) | st.floats() | st.text(max_size=10)
+    | st.binary(max_size=10),
+    lambda children: st.lists(children, max_size=6) | st.dictionaries(st.text(max_size=8), children, max_size=6),
+    max_leaves=30,
+)
+
+
+def _packable(value):
+    try:
+        return msgpack.packb(value, use_bin_type=True)
+    except (OverflowError, ValueError, TypeError):
+        return None
+
+
+@pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda c: c.__name__)
+@settings(max_examples=150, deadline=None)
+@given(value=msgpack_values, data=st.data())
+def test_arbitrary_msgpack_values_decode_or_raise_schema_error(cls, value, data):
+    # Also mutate a valid message, so that the checks past the header are exercised.
+    valid = data.draw(messages(cls)).encode()
+    body = msgpack.unpackb(valid, raw=False)
+    key = data.draw(st.sampled_from(sorted(body)))
+    body[key] = value
+    for candidate in (value, body):
+        payload = _packable(candidate)
+        if payload is None:
+            continue
+        for decode in (cls.decode, decode_any):
+            try:
+                msg = decode(payload)
+            except SchemaError:
+                continue
+            assert type(msg).SCHEMA in REGISTRY
+
+
+def test_validation_rejects_bad_values_with_the_field_named():
+    with pytest.raises(SchemaError, match=r"q\[3\]: nan is not finite"):
+        joint_state(q=[0, 0, 0, math.nan, 0, 0, 0, 0])
+    with pytest.raises(SchemaError, match="tau: expected 8 values, got 7"):
+        joint_state(tau=[0.0] * 7)
+    with pytest.raises(SchemaError, match="inf is not finite"):
+        TorqueCommand(tau=[math.inf] + [0.0] * 7, step=0, feedback_on=True)
+    with pytest.raises(SchemaError, match="role"):
+        joint_state(role="elbow")
+    with pytest.raises(SchemaError, match="equal lengths"):
+        SystemStatus(mode="RUN", reason="", step=0, tick_rate_hz=10, deadline_misses=0,
+                     consecutive_misses=0, latency_p50_ms=1, latency_p99_ms=2, feedback_enabled=True,
+                     process_names=["a", "b"], process_alive=[True], process_restarts=[0, 0])
+
+
+def test_numpy_arrays_are_accepted_and_stored_as_tuples():
+    m = joint_state(q=np.arange(8) * 0.1)
+    assert m.q == tuple(float(x) for x in np.arange(8) * 0.1)
+    assert JointState.decode(m.encode()) == m
+
+
+def test_wrong_type_on_the_wire_is_rejected():
+    wire = joint_state().encode()
+    with pytest.raises(SchemaError, match="expected hw.TorqueCommand"):
+        TorqueCommand.decode(wire)
+
+
+def test_unknown_and_missing_fields_are_rejected():
+    body = msgpack.unpackb(joint_state().encode(), raw=False)
+    body["extra"] = 1
+    with pytest.raises(SchemaError, match="unknown"):
+        JointState.decode(msgpack.packb(body))
+    del body["extra"], body["q"]
+    with pytest.raises(SchemaError, match="missing"):
+        JointState.decode(msgpack.packb(body))
+
+
+def test_header_is_carried():
+    m = joint_state().with_header(Header(seq=7, source="arm_can", stamp_ns=123))
+    back = JointState.decode(m.encode())
+    assert (back.header.seq, back.header.source, back.header.stamp_ns) == (7, "arm_can", 123)
+
+
+def test_log_form_images_are_foxglove_compressed_images():
+    img = CompressedImage(camera="head", format="jpeg", width=4, height=4, frame_index=0,
+                          data=b"\xff\xd8jpeg", header=Header(stamp_ns=1_500_000_000))
+    (rec,) = log_records("/camera/head/image", img)
+    assert rec.schema_name == "foxglove.CompressedImage"
+    assert rec.body["timestamp"] == {"sec": 1, "nsec": 500_000_000}
+    assert rec.body["format"] == "jpeg"
+
+    pred = Prediction(step=3, frame_format="jpeg", width=4, height=4, frame=b"\xff\xd8",
+                      tau_hat=[1.0] * 8, action=[0.0] * 8, latency_ms=2.0, predictor="replay",
+                      model_id="m")
+    json_rec, frame_rec = log_records("/world/prediction", pred)
+    assert json_rec.schema_name == "hw.Prediction" and json_rec.body["tau_hat"] == [1.0] * 8
+    assert frame_rec.topic == "/world/prediction/frame"
+    assert frame_rec.schema_name == "foxglove.CompressedImage"
+    assert json_rec.json_schema["properties"]["frame"]["contentEncoding"] == "base64"

@@ -1,0 +1,109 @@
+"""The deadline and mode policy of DESIGN.md, without processes."""
+
+from hw_core.config import SafetyConfig
+from hw_core.supervision import Supervision
+
+PERIOD = 0.1
+
+
+def make(**safety):
+    sup = Supervision(SafetyConfig(**safety), required=["inference", "logger"], started_at=0.0,
+                      period_s=PERIOD)
+    return sup
+
+
+def healthy(sup, now):
+    sup.set_alive({"inference", "logger"})
+    for name in ("inference", "logger"):
+        sup.heartbeat(name, "ok", "", now)
+
+
+def step(sup, k, arrives: bool, now=None):
+    t = k * PERIOD if now is None else now
+    healthy(sup, t)
+    sup.tick_published(k, t)
+    if arrives:
+        sup.prediction_arrived(k, t + 0.03)
+    sup.check_deadlines(t + PERIOD + 1e-6)
+    return sup.mode(t + PERIOD + 1e-6)
+
+
+def test_starting_until_first_prediction():
+    sup = make()
+    healthy(sup, 0.0)
+    assert sup.mode(0.0)[0] == "STARTING"
+    assert step(sup, 0, arrives=False)[0] == "STARTING"
+    assert sup.deadline_misses == 0  # start-up is not a miss
+    assert step(sup, 1, arrives=True)[0] == "RUN"
+
+
+def test_one_miss_holds_then_repeated_misses_degrade_and_recover():
+    sup = make(degraded_after_misses=2, recover_after_ok=3)
+    for k in range(3):
+        assert step(sup, k, True)[0] == "RUN"
+    mode, reason = step(sup, 3, False)
+    assert mode == "RUN" and "holding" in reason       # hold the last target once
+    assert step(sup, 4, False)[0] == "DEGRADED"
+    assert step(sup, 5, False)[0] == "DEGRADED"
+    assert sup.deadline_misses == 3 and sup.consecutive_misses == 3
+    assert step(sup, 6, True)[0] == "DEGRADED"
+    assert step(sup, 7, True)[0] == "DEGRADED"
+    assert step(sup, 8, True)[0] == "RUN"               # 3 on time in a row
+
+
+def test_late_prediction_is_a_miss():
+    sup = make()
+    step(sup, 0, True)
+    healthy(sup, 0.1)
+    sup.tick_published(1, 0.1)
+    sup.prediction_arrived(1, 0.1 + PERIOD + 0.01)      # after its deadline
+    sup.check_deadlines(0.1 + PERIOD + 0.02)
+    assert sup.deadline_misses == 1
+
+
+def test_dead_or_hung_process_is_safe_until_back():
+    sup = make(heartbeat_timeout_ms=500, startup_grace_s=1.0)
+    for k in range(3):
+        step(sup, k, True)
+    sup.set_alive({"logger"})                           # inference lost its liveliness
+    mode, reason = sup.mode(0.35)
+    assert mode == "SAFE" and "inference: not running" in reason
+    sup.set_alive({"inference", "logger"})
+    sup.heartbeat("logger", "ok", "", 1.0)              # inference alive but silent: hung
+    mode, reason = sup.mode(1.0)
+    assert mode == "SAFE" and "inference: heartbeat late" in reason
+    assert step(sup, 11, True)[0] == "RUN"
+
+
+def test_process_reporting_an_error_is_safe():
+    sup = make(startup_grace_s=0.0)
+    step(sup, 0, True)
+    healthy(sup, 0.2)
+    sup.heartbeat("logger", "error", "disk full", 0.2)
+    mode, reason = sup.mode(0.2)
+    assert mode == "SAFE" and "logger: disk full" in reason
+
+
+def test_estop_latches_over_everything():
+    sup = make()
+    step(sup, 0, True)
+    sup.estop = True
+    assert step(sup, 1, True)[0] == "ESTOP"
+    sup.estop = False
+    assert step(sup, 2, True)[0] == "RUN"
+
+
+def test_no_prediction_after_grace_is_safe():
+    sup = make(startup_grace_s=2.0)
+    healthy(sup, 3.0)
+    assert sup.mode(3.0) == ("SAFE", "no prediction has arrived")
+
+
+def test_latency_percentiles():
+    sup = make()
+    for k in range(100):
+        healthy(sup, k * PERIOD)
+        sup.tick_published(k, k * PERIOD)
+        sup.prediction_arrived(k, k * PERIOD + (0.010 if k < 98 else 0.050))
+    assert abs(sup.latency_p50_ms - 10.0) < 1e-6
+    assert sup.latency_p99_ms >= 10.0
