@@ -54,7 +54,7 @@ class ReplayPredictor(Predictor):
         if not self.steps:
             raise PredictorError(f"replay episode {episode}: images and torques do not overlap in time")
         self._images = images
-        self._tau = np.array([s["tau"] for s in states], dtype=np.float64).reshape(-1, N_JOINTS)
+        self._tau = np.array([body["tau"] for _, body in states], dtype=np.float64).reshape(-1, N_JOINTS)
         try:
             h, w = decode_image(images[0][2]).shape[:2]
         except CameraError as exc:

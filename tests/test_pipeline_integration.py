@@ -1,0 +1,210 @@
+"""The rig as real processes on loopback: supervisor, camera, inference (replay), logger."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hw_core import topics
+from hw_core.data.episode_reader import read_episode
+from hw_core.data.recover import recover
+from hw_core.transport import Transport, TransportConfig
+from hw_core.topics import FIXED_TOPICS, Topic, QoS
+from tests.helpers import free_port, wait_for, write_replay_episode
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.timeout(180)
+
+
+@pytest.fixture()
+def rig(tmp_path):
+    """A task config of the test's own (free hub port, unique rig name, test episode)."""
+    episode = write_replay_episode(tmp_path / "replay.mcap")
+    port = free_port()
+    rig_name = f"test{os.getpid()}x{port}"
+    cfg = tmp_path / "task.toml"
+    cfg.write_text(f"""
+[task]
+name = "itest"
+[rig]
+processes = ["camera", "inference", "logger"]
+[transport]
+rig = "{rig_name}"
+hub = "tcp/127.0.0.1:{port}"
+[safety]
+heartbeat_timeout_ms = 500.0
+startup_grace_s = 20.0
+[camera]
+width = 64
+height = 64
+[inference.replay]
+episode = "{episode}"
+[logger]
+out = "{tmp_path / 'unused'}"
+""")
+    return {"config": cfg, "out": tmp_path / "out", "rig": rig_name, "hub": f"tcp/127.0.0.1:{port}"}
+
+
+def start_rig(rig, duration=None):
+    argv = [sys.executable, "-m", "tools.cli", "run", str(rig["config"]), "--out", str(rig["out"])]
+    if duration:
+        argv += ["--duration", str(duration)]
+    return subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def child_pid(rig, name):
+    out = subprocess.run(["pgrep", "-f", f"processes.{name} --config {rig['out']}"],
+                         capture_output=True, text=True).stdout.split()
+    return int(out[0]) if out else None
+
+
+def stop(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    return proc.stdout.read()
+
+
+class StatusWatch:
+    """A test-side peer on the rig, reading supervisor/status."""
+
+    def __init__(self, rig):
+        self.transport = Transport(TransportConfig(rig=rig["rig"], hub=rig["hub"]), "test")
+        self.sub = self.transport.subscriber(topics.SUPERVISOR_STATUS, keep_all=False)
+        self.last = None
+
+    def mode(self):
+        msg = self.sub.latest()
+        if msg is not None:
+            self.last = msg
+        return self.last.mode if self.last else None
+
+    def wait_mode(self, modes, timeout_s):
+        return wait_for(lambda: self.mode() in modes, timeout_s)
+
+    def close(self):
+        self.transport.close()
+
+
+def episodes(out: Path):
+    return sorted(out.glob("*.mcap"))
+
+
+def test_run_records_every_topic_and_exits_cleanly(rig):
+    proc = start_rig(rig, duration=8)
+    output = proc.communicate(timeout=90)[0]
+    assert proc.returncode == 0, output
+    assert "stopped after" in output and "RUN" in output
+    (path,) = episodes(rig["out"])
+    ep = read_episode(path)
+    assert ep.complete
+    names = set(ep.topics())
+    for topic in ("/camera/head/image", "/world/tick", "/world/prediction", "/world/prediction/frame",
+                  "/supervisor/status", "/episode/event", "/heartbeat/camera", "/heartbeat/inference"):
+        assert topic in names, f"{topic} missing from {sorted(names)}"
+    assert ep.metadata["task"] == "itest" and "software_version" in ep.metadata
+    predictions = [body for _, body in ep.messages("/world/prediction")]
+    assert len(predictions) >= 20
+    assert predictions[0]["predictor"] == "replay"
+    # The replay plays the recorded torques back: tau_j = 0.1·j + 0.01·k.
+    tau = predictions[5]["tau_hat"]
+    assert tau[3] - tau[0] == pytest.approx(0.3)
+    assert child_pid(rig, "camera") is None and child_pid(rig, "logger") is None  # no orphans
+
+
+def test_sigkill_logger_loses_at_most_the_last_second(rig):
+    proc = start_rig(rig)
+    try:
+        watch = StatusWatch(rig)
+        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        time.sleep(3.0)
+        pid = child_pid(rig, "logger")
+        (first,) = episodes(rig["out"])
+        os.kill(pid, signal.SIGKILL)
+        killed_at_ns = time.time_ns()
+        # The supervisor restarts the logger, which opens a new episode.
+        assert wait_for(lambda: len(episodes(rig["out"])) >= 2, 30)
+        watch.close()
+    finally:
+        stop(proc)
+    with pytest.raises(Exception):
+        import mcap.reader
+        with open(first, "rb") as f:
+            list(mcap.reader.make_reader(f).iter_messages())
+    fixed = first.with_suffix(".recovered.mcap")
+    report = recover(first, fixed)
+    assert report.messages > 0
+    ep = read_episode(fixed)
+    assert ep.complete
+    ticks = [body for _, body in ep.messages("/world/tick")]
+    steps = [t["step"] for t in ticks]
+    assert steps == list(range(steps[0], steps[0] + len(steps)))  # nothing lost in between
+    newest_ns = max(t["header"]["stamp_ns"] for t in ticks)
+    assert killed_at_ns - newest_ns <= 1.2e9  # at most the last second (+ one tick)
+
+
+def test_inference_stopped_or_killed_degrades_then_recovers(rig):
+    proc = start_rig(rig)
+    try:
+        watch = StatusWatch(rig)
+        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        pid = child_pid(rig, "inference")
+
+        os.kill(pid, signal.SIGSTOP)          # hung: misses, then heartbeat late
+        t0 = time.monotonic()
+        assert watch.wait_mode({"DEGRADED", "SAFE"}, 2.0)
+        assert time.monotonic() - t0 < 0.6    # two missed 100 ms deadlines (+ polling)
+        assert watch.wait_mode({"SAFE"}, 2.0)
+        assert "inference" in watch.last.reason
+        os.kill(pid, signal.SIGCONT)
+        assert watch.wait_mode({"RUN"}, 10.0)
+
+        os.kill(pid, signal.SIGKILL)          # dead: SAFE, restarted, RUN again
+        assert watch.wait_mode({"SAFE"}, 3.0)
+        assert watch.wait_mode({"RUN"}, 30.0)
+        assert child_pid(rig, "inference") not in (None, pid)
+        assert watch.last.process_restarts[watch.last.process_names.index("inference")] >= 1
+        watch.close()
+    finally:
+        output = stop(proc)
+    assert proc.returncode == 0, output
+
+
+def test_random_bytes_on_every_topic_crash_nothing_and_are_counted(rig):
+    import random
+
+    proc = start_rig(rig)
+    try:
+        watch = StatusWatch(rig)
+        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        hb = watch.transport.raw_subscriber(topics.ALL_HEARTBEATS)
+        rng = random.Random(1)
+        targets = FIXED_TOPICS + [topics.camera_image("head")]
+        pubs = [watch.transport.publisher(Topic(t.name, t.msg_type, QoS.LOSSLESS)) for t in targets]
+        for _ in range(20):
+            for pub in pubs:
+                pub.put_raw(bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 64))))
+            time.sleep(0.02)
+        dropped = {}
+
+        def counted():
+            for _, msg in hb.drain():
+                dropped[msg.process] = msg.dropped_messages
+            return all(dropped.get(p, 0) > 0 for p in ("logger", "inference", "supervisor"))
+
+        assert wait_for(counted, 10.0), dropped
+        time.sleep(1.0)
+        assert watch.mode() == "RUN"
+        assert sum(watch.last.process_restarts) == 0
+        watch.close()
+    finally:
+        output = stop(proc)
+    assert proc.returncode == 0, output

@@ -1,0 +1,94 @@
+"""Typed pub/sub over zenoh on loopback, inside one test process."""
+
+import os
+
+import pytest
+
+from hw_core import topics
+from hw_core.transport import Transport, TransportConfig
+from schemas import JointCommand, Tick
+from tests.helpers import free_port, wait_for
+
+
+@pytest.fixture()
+def pair():
+    cfg = TransportConfig(rig=f"t{os.getpid()}", hub=f"tcp/127.0.0.1:{free_port()}")
+    hub = Transport(cfg, "hub", is_hub=True)
+    peer = Transport(cfg, "peer")
+    yield hub, peer
+    peer.close()
+    hub.close()
+
+
+def _wait_route(pub, sub, msg):
+    """Routes take ~0.5 s to form: publish until the first message is seen."""
+    return wait_for(lambda: pub.put(msg) and sub.drain(), 5.0, 0.05)
+
+
+def test_typed_round_trip_fills_the_header(pair):
+    hub, peer = pair
+    sub = hub.subscriber(topics.WORLD_TICK, keep_all=True)
+    pub = peer.publisher(topics.WORLD_TICK)
+    got = _wait_route(pub, sub, Tick(step=1, deadline_ns=5, period_ns=100))
+    assert got and got[0].step == 1
+    assert got[0].header.source == "peer" and got[0].header.seq >= 1 and got[0].header.stamp_ns > 0
+
+
+def test_lossless_subscriber_sees_every_message(pair):
+    hub, peer = pair
+    sub = hub.subscriber(topics.WORLD_TICK, keep_all=True)
+    pub = peer.publisher(topics.WORLD_TICK)
+    assert _wait_route(pub, sub, Tick(step=0, deadline_ns=0, period_ns=1))
+    for k in range(1, 501):
+        pub.put(Tick(step=k, deadline_ns=0, period_ns=1))
+    steps = []
+    wait_for(lambda: steps.extend(m.step for m in sub.drain()) or (steps and steps[-1] == 500), 5.0)
+    assert steps[-500:] == list(range(1, 501))
+
+
+def test_latest_subscriber_keeps_only_the_newest(pair):
+    hub, peer = pair
+    sub = hub.subscriber(topics.FOLLOWER_CMD)  # LATEST: ring of 1
+    pub = peer.publisher(topics.FOLLOWER_CMD)
+    assert _wait_route(pub, sub, JointCommand(q=[0.0] * 8))
+    for k in range(50):
+        pub.put(JointCommand(q=[k * 0.01] * 8))
+    newest = wait_for(lambda: (m := sub.latest()) and m.q[0] == pytest.approx(0.49) and m, 5.0)
+    assert newest
+    assert sub.latest() is None
+
+
+def test_malformed_payloads_are_dropped_and_counted(pair):
+    hub, peer = pair
+    sub = hub.subscriber(topics.WORLD_TICK, keep_all=True)
+    pub = peer.publisher(topics.WORLD_TICK)
+    assert _wait_route(pub, sub, Tick(step=0, deadline_ns=0, period_ns=1))
+    for payload in (b"", b"\xff\x00garbage", JointCommand(q=[0.0] * 8).encode(), b"\x93\x01\x02\x03"):
+        pub.put_raw(payload)
+    pub.put(Tick(step=9, deadline_ns=0, period_ns=1))
+    got = wait_for(lambda: [m for m in sub.drain() if m.step == 9], 5.0)
+    assert got
+    assert hub.drops.counts.get("world/tick") == 4
+
+
+def test_publisher_refuses_the_wrong_type(pair):
+    _, peer = pair
+    pub = peer.publisher(topics.WORLD_TICK)
+    with pytest.raises(TypeError, match="world/tick carries Tick"):
+        pub.put(JointCommand(q=[0.0] * 8))
+
+
+def test_liveliness_tokens_appear_and_vanish(pair):
+    hub, peer = pair
+    watch = hub.liveliness_watch()
+    token = peer.liveliness_token("camera")
+    assert wait_for(lambda: "camera" in watch.snapshot(), 5.0)
+    token.undeclare()
+    assert wait_for(lambda: "camera" not in watch.snapshot(), 5.0)
+
+
+def test_default_config_binds_loopback_without_multicast():
+    cfg = TransportConfig()
+    assert cfg.multicast_scouting is False
+    assert cfg.hub.startswith("tcp/127.0.0.1:")
+    assert all("127.0.0.1" in e for e in cfg.listen)
