@@ -273,6 +273,20 @@ class Transport:
         self._closables.append(sub)
         return sub
 
+    def on_message(self, topic: Topic, callback) -> None:
+        """Call `callback(msg)` on zenoh's thread for each valid message. The callback must
+        not block (it stalls this session's reception); use it for timing-critical paths."""
+
+        def handler(sample):
+            try:
+                msg = topic.msg_type.decode(sample.payload.to_bytes())
+            except SchemaError as exc:
+                self.drops.add(topic.name, exc)
+                return
+            callback(msg)
+
+        self._closables.append(self.session.declare_subscriber(self.key(topic.name), handler))
+
     def raw_subscriber(self, pattern: str) -> RawSubscriber:
         sub = RawSubscriber(self, pattern)
         self._closables.append(sub)

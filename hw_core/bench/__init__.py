@@ -1,0 +1,1 @@
+"""Benchmarks: scripts that print figures (tables, or one JSON object with --json)."""
