@@ -1,0 +1,77 @@
+"""The haptic rendering law, one class: prediction in, smooth clamped feedback out.
+
+Sign convention (tested in tests/test_haptics.py):
+  τ̂ is the torque the follower's motors would apply, gravity included. Its part beyond
+  gravity, τ̂ − g(q_cmd), is the effort of pushing into the world; the world pushes back
+  with the opposite torque, and that is what the leader renders:
+      τ_render = −gain ⊙ (τ̂ − g(q_cmd)),  gain ≥ 0 per joint.
+  So pressing into a contact (follower effort along +q) gives a leader torque along −q:
+  the operator is pushed back out of the contact.
+
+Then: filter (Kalman or low-pass), a weight that fades feedback in/out (feedback off, mode
+not RUN), a rate limit (N·m/s) and the per-joint clamp, in that order, so the clamp is last.
+Non-finite values never leave: they reset the filter and render zero.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from hw_core.haptics.filters import TorqueFilter
+
+
+def clamp(tau: np.ndarray, limit_nm: np.ndarray) -> np.ndarray:
+    """Per-joint symmetric clamp; anything non-finite becomes 0."""
+    tau = np.where(np.isfinite(tau), tau, 0.0)
+    return np.clip(tau, -limit_nm, limit_nm)
+
+
+class HapticRenderer:
+    def __init__(self, gravity: Callable[[np.ndarray], np.ndarray], torque_filter: TorqueFilter,
+                 gain: np.ndarray, clamp_nm: np.ndarray, rate_limit_nm_per_s: float,
+                 fade_s: float = 0.2):
+        self.gravity = gravity
+        self.filter = torque_filter
+        self.gain = np.asarray(gain, dtype=float)
+        self.clamp_nm = np.asarray(clamp_nm, dtype=float)
+        if np.any(self.gain < 0) or np.any(self.clamp_nm < 0):
+            raise ValueError("haptic gains and clamps must be ≥ 0")
+        self.rate_limit = float(rate_limit_nm_per_s)
+        self.fade_s = fade_s
+        self.weight = 0.0            # 0..1: feedback fades in and out instead of jumping
+        self.output = np.zeros(8)
+        self.last_step = -1
+
+    def target(self, tau_hat: np.ndarray, q_cmd: np.ndarray) -> np.ndarray:
+        """The unfiltered feedback torque of one prediction."""
+        with np.errstate(over="ignore", invalid="ignore"):  # huge inputs become inf → rejected
+            return -self.gain * (np.asarray(tau_hat, dtype=float) - self.gravity(np.asarray(q_cmd, dtype=float)))
+
+    def on_prediction(self, step: int, tau_hat: np.ndarray, q_cmd: np.ndarray) -> None:
+        target = self.target(tau_hat, q_cmd)
+        if not np.all(np.isfinite(target)):
+            self.filter.reset()
+            return
+        self.filter.measure(target)
+        self.last_step = step
+
+    def step(self, dt: float, feedback_allowed: bool, cut: bool = False) -> np.ndarray:
+        """Advance by dt. `feedback_allowed` False fades out (feedback off, DEGRADED);
+        `cut` drops feedback to zero at once (SAFE, e-stop), past the rate limit."""
+        raw = self.filter.step(dt)
+        if cut:
+            self.weight = 0.0
+            self.output = np.zeros(8)
+            return self.output.copy()
+        if not np.all(np.isfinite(raw)):
+            self.filter.reset()
+            raw = np.zeros(8)
+        rate = dt / self.fade_s if self.fade_s > 0 else 1.0
+        self.weight = min(1.0, self.weight + rate) if feedback_allowed else max(0.0, self.weight - rate)
+        wanted = self.weight * raw
+        max_change = self.rate_limit * dt
+        limited = self.output + np.clip(wanted - self.output, -max_change, max_change)
+        self.output = clamp(limited, self.clamp_nm)
+        return self.output.copy()

@@ -1,0 +1,131 @@
+"""The haptic rendering law: sign, filters, fades, rate limit and the clamp."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hw_core.haptics.filters import KalmanTorqueFilter, LowPassFilter
+from hw_core.haptics.render import HapticRenderer, clamp
+
+CLAMP = np.array([6.0, 6.0, 4.0, 4.0, 1.5, 1.5, 1.5, 1.0])
+DT = 1 / 200
+
+
+def gravity(q):
+    return 2.0 * np.sin(q)  # any smooth g(q) will do for the law itself
+
+
+def renderer(kind="lowpass", gain=1.0, rate=200.0, fade=0.1):
+    filt = LowPassFilter(8.0) if kind == "lowpass" else KalmanTorqueFilter()
+    return HapticRenderer(gravity, filt, gain=np.full(8, gain), clamp_nm=CLAMP,
+                          rate_limit_nm_per_s=rate, fade_s=fade)
+
+
+def run(r, seconds, allowed=True, cut=False):
+    out = None
+    for _ in range(int(round(seconds / DT))):
+        out = r.step(DT, allowed, cut)
+    return out
+
+
+def test_pressing_into_a_contact_is_pushed_back():
+    r = renderer()
+    q = np.full(8, 0.3)
+    contact = np.array([2.0, 0, 0, 0, 0, 0, 0, 0])     # follower pushes +q into a contact
+    r.on_prediction(0, gravity(q) + contact, q)
+    out = run(r, 1.0)
+    assert out[0] < -1.9                               # the leader pushes the operator back (−q)
+    assert np.allclose(out[1:], 0, atol=1e-9)          # gravity itself is not rendered
+
+
+@pytest.mark.parametrize("kind", ["lowpass", "kalman"])
+def test_filters_converge_to_the_target(kind):
+    r = renderer(kind)
+    q = np.zeros(8)
+    for k in range(20):                                # 2 s of 10 Hz targets
+        r.on_prediction(k, gravity(q) - np.full(8, 0.5), q)
+        out = run(r, 0.1)
+    assert np.allclose(out, 0.5, atol=0.02)
+
+
+@pytest.mark.parametrize("kind", ["lowpass", "kalman"])
+def test_stream_is_smoother_than_the_10hz_targets(kind):
+    r = renderer(kind, rate=1e6)
+    q = np.zeros(8)
+    largest = 0.0
+    prev = np.zeros(8)
+    for k in range(30):
+        target = 1.0 if (k // 5) % 2 else -1.0          # a square wave of ±1 N·m
+        r.on_prediction(k, gravity(q) - target, q)
+        for _ in range(20):
+            out = r.step(DT, True)
+            largest = max(largest, float(np.max(np.abs(out - prev))))
+            prev = out
+    assert largest < 1.0                               # the raw targets jump by 2 N·m
+
+
+def test_kalman_holds_when_targets_stop():
+    f = KalmanTorqueFilter(hold_after_s=0.15)
+    for k in range(20):                                # a ramp: the filter learns a slope
+        f.measure(np.full(8, 0.1 * k))
+        for _ in range(20):
+            out = f.step(DT)
+    for _ in range(200):                               # 1 s with no target at all
+        held = f.step(DT)
+    assert np.all(np.abs(held - out) < 0.5)            # no runaway extrapolation
+
+
+def test_feedback_off_fades_and_cut_is_immediate():
+    r = renderer(fade=0.1)
+    q = np.zeros(8)
+    r.on_prediction(0, gravity(q) - np.full(8, 1.0), q)
+    assert run(r, 1.0)[0] > 0.9
+    assert np.all(run(r, 0.12, allowed=False) == 0)    # fades to 0 within the fade time
+    assert run(r, 1.0)[0] > 0.9                        # and comes back
+    out = r.step(DT, True, cut=True)
+    assert np.all(out == 0)                            # SAFE / e-stop: at once
+
+
+def test_rate_limit():
+    r = renderer(rate=10.0, fade=1e-6)
+    q = np.zeros(8)
+    r.on_prediction(0, gravity(q) - np.full(8, 100.0), q)
+    prev = np.zeros(8)
+    for _ in range(100):
+        out = r.step(DT, True)
+        assert np.all(np.abs(out - prev) <= 10.0 * DT + 1e-12)
+        prev = out
+
+
+def test_negative_gain_is_refused():
+    with pytest.raises(ValueError, match="≥ 0"):
+        HapticRenderer(gravity, LowPassFilter(5), gain=-np.ones(8), clamp_nm=CLAMP,
+                       rate_limit_nm_per_s=1)
+
+
+anything = st.floats(allow_nan=True, allow_infinity=True) | st.floats(-1e300, 1e300)
+
+
+@settings(max_examples=200, deadline=None)
+@given(kind=st.sampled_from(["lowpass", "kalman"]),
+       gain=st.floats(0, 100),
+       predictions=st.lists(st.tuples(st.lists(anything, min_size=8, max_size=8),
+                                      st.lists(st.floats(-10, 10), min_size=8, max_size=8)),
+                            min_size=1, max_size=10),
+       allowed=st.booleans())
+def test_no_output_ever_exceeds_the_clamp(kind, gain, predictions, allowed):
+    r = renderer(kind, gain=gain, rate=1e9, fade=1e-6)
+    for k, (tau_hat, q) in enumerate(predictions):
+        r.on_prediction(k, np.array(tau_hat), np.array(q))
+        for _ in range(5):
+            out = r.step(DT, allowed)
+            assert np.all(np.isfinite(out))
+            assert np.all(np.abs(out) <= CLAMP)
+
+
+def test_clamp_turns_non_finite_into_zero():
+    out = clamp(np.array([math.nan, math.inf, -math.inf, 100, -100, 0.5, 0, 0]), CLAMP)
+    assert list(out) == [0, 0, 0, 4.0, -1.5, 0.5, 0, 0]
