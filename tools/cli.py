@@ -13,6 +13,9 @@ SUBCOMMAND_MODULES = [
     "tools.can_cli",
     "tools.robot_cli",
     "tools.mcap_cli",
+    "tools.sim_cli",
+    "tools.data_cli",
+    "tools.model_cli",
     "tools.bench_cli",
 ]
 
