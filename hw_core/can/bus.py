@@ -1,0 +1,558 @@
+"""MotorBus: the motors of one arm on one python-can bus.
+
+This module and `emulator_server` are the only ones importing python-can. Everything about
+frames is in `protocol`, everything about one motor in `motor`.
+
+The bus talks request/response: every command frame (MIT, enable, disable, refresh) is answered
+by one feedback frame, collected until a deadline. A motor that reports an error code, or stays
+silent longer than `ArmConfig.silence_limit_s`, is a fault: every motor is disabled and a
+`MotorFault` (or `MotorsNotAnswering`) names the motors and codes.
+
+Not thread-safe: one loop owns a MotorBus.
+"""
+
+import logging
+from dataclasses import asdict, dataclass, field
+from typing import Any, Mapping, Sequence
+
+import can
+import numpy as np
+
+from hw_core.clock import mono_s
+from hw_core.can.motor import (
+    Motor,
+    MotorConfig,
+    MotorFault,
+    MotorsNotAnswering,
+    fault_message,
+    openarm_v10_motors,
+)
+from hw_core.can.protocol import (
+    COMMAND_TIMEOUT_UNIT_S,
+    ControlMode,
+    Feedback,
+    Frame,
+    FrameError,
+    MitCommand,
+    MotorState,
+    Register,
+    SystemOp,
+    clear_error_frame,
+    decode_feedback,
+    decode_register_reply,
+    describe_state,
+    disable_frame,
+    enable_frame,
+    encode_mit_command,
+    encode_refresh,
+    encode_register_read,
+    encode_register_write,
+    is_register_reply,
+    looks_like_system_reply,
+    set_zero_frame,
+    types_matching_limits,
+)
+
+__all__ = [
+    "ArmConfig",
+    "BusConfig",
+    "BusOpenError",
+    "MotorBus",
+    "MotorFault",
+    "MotorsNotAnswering",
+    "ScanResult",
+    "open_can_bus",
+]
+
+log = logging.getLogger(__name__)
+
+# A drain of pending frames stops after this many, so that a flooded bus cannot hang the loop.
+MAX_DRAIN_FRAMES = 1000
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How to open the python-can bus: any interface python-can knows (socketcan, pcan, slcan,
+    kvaser, virtual, udp_multicast, ...). `options` are passed to can.Bus as they are (for
+    example sample points or a can.BitTimingFd for pcan)."""
+
+    interface: str = "socketcan"
+    channel: "str | int" = "can0"
+    bitrate: int = 1_000_000  # bit/s, nominal (socketcan takes it from `ip link` instead)
+    fd: bool = False  # CAN-FD frames (OpenArm runs CAN-FD with BRS; classic CAN works too)
+    data_bitrate: int = 5_000_000  # bit/s, data phase, used only with fd
+    receive_own_messages: bool = False
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def bus_kwargs(self) -> dict:
+        kwargs = {
+            "interface": self.interface,
+            "channel": self.channel,
+            "bitrate": self.bitrate,
+            "fd": self.fd,
+            "receive_own_messages": self.receive_own_messages,
+        }
+        if self.interface == "kvaser" and isinstance(self.channel, str) and self.channel.isdigit():
+            kwargs["channel"] = int(self.channel)  # kvaser channels are numbers
+        if self.interface == "udp_multicast":
+            del kwargs["receive_own_messages"]  # unsupported there (it must stay False anyway)
+        if self.fd:
+            kwargs["data_bitrate"] = self.data_bitrate
+        kwargs.update(self.options)
+        return kwargs
+
+
+class BusOpenError(RuntimeError):
+    """The python-can bus could not be opened (unknown interface, no such channel, no driver...)."""
+
+
+def open_can_bus(config: BusConfig) -> can.BusABC:
+    """Open the python-can bus `config` describes; raises BusOpenError with the reason."""
+    try:
+        return can.Bus(**config.bus_kwargs())
+    except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
+        raise BusOpenError(f"cannot open CAN bus {config.interface}:{config.channel}: {exc}") from exc
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    """The motors on the bus and the timing of the conversation with them."""
+
+    motors: tuple[MotorConfig, ...] = field(default_factory=openarm_v10_motors)
+    feedback_deadline_s: float = 0.005  # wait this long for the answers to one batch of commands
+    silence_limit_s: float = 0.05  # a motor silent for longer (while enabled) is a fault
+    reply_timeout_s: float = 0.05  # wait for an answer to enable/disable/refresh/register frames
+    enable_attempts: int = 3  # enable frames sent to a motor before giving up on it
+    # If set, written to every motor's TIMEOUT register before enabling: a motor that hears no
+    # command for this long drops out of enable by itself (code 0xD), e.g. if the host dies.
+    command_timeout_s: "float | None" = None
+
+
+@dataclass(frozen=True)
+class ScanResult:
+    """What `MotorBus.scan()` found out about one configured motor, without moving it."""
+
+    name: str
+    motor_type: str  # as configured
+    send_id: int
+    recv_id: int  # as configured
+    answered: bool
+    state: "int | None" = None
+    t_mos: "int | None" = None  # °C
+    t_rotor: "int | None" = None  # °C
+    position: "float | None" = None  # rad
+    master_id: "int | None" = None  # MST_ID register as read
+    control_mode: "int | None" = None  # CTRL_MODE register
+    command_timeout_units: "int | None" = None  # TIMEOUT register, units of 50 µs
+    ranges: "tuple[float, float, float] | None" = None  # PMAX, VMAX, TMAX registers
+    matching_types: tuple[str, ...] = ()  # motor types with these ranges
+
+    @property
+    def state_text(self) -> str:
+        if not self.answered:
+            return "no answer"
+        if self.state is None:
+            return "no feedback"
+        return describe_state(self.state)
+
+    @property
+    def problems(self) -> list[str]:
+        """Mismatches between what the motor says and the configuration."""
+        found = []
+        if self.master_id is not None and self.master_id != self.recv_id:
+            found.append(f"answers on master id 0x{self.master_id:02X}, configured 0x{self.recv_id:02X}")
+        if self.control_mode is not None and self.control_mode != ControlMode.MIT:
+            try:
+                mode = ControlMode(self.control_mode).name
+            except ValueError:
+                mode = "unknown"
+            found.append(f"control mode {self.control_mode} ({mode}), not MIT")
+        if self.ranges is not None and self.motor_type not in self.matching_types:
+            like = ", ".join(self.matching_types) or "no known type"
+            found.append(f"ranges P/V/T {self.ranges} match {like}, not {self.motor_type}")
+        if self.state is not None and self.state not in (MotorState.DISABLED, MotorState.ENABLED):
+            found.append(describe_state(self.state))
+        return found
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["state_text"] = self.state_text
+        d["problems"] = self.problems
+        return d
+
+
+class MotorBus:
+    """The motors of one arm on one python-can bus.
+
+    Use as a context manager: on exit (normal or by exception) every motor is disabled and the
+    bus shut down. `bus` lets a caller hand in an already opened python-can bus (then the caller
+    shuts it down).
+    """
+
+    def __init__(
+        self,
+        bus_config: "BusConfig | None" = None,
+        arm: "ArmConfig | None" = None,
+        *,
+        bus: "can.BusABC | None" = None,
+    ):
+        self.bus_config = bus_config or BusConfig()
+        self.arm = arm or ArmConfig()
+        self.motors = [Motor(c) for c in self.arm.motors]
+        self._index_by_recv_id = {m.config.recv_id: i for i, m in enumerate(self.motors)}
+        if len(self._index_by_recv_id) != len(self.motors) or len({c.send_id for c in self.arm.motors}) != len(self.motors):
+            raise ValueError("every motor needs its own send id and recv id")
+        self._owns_bus = bus is None
+        self._bus = bus if bus is not None else open_can_bus(self.bus_config)
+        self.enabled = False
+        self.foreign_frames = 0  # frames on ids that are none of our motors' recv ids
+        self.send_errors = 0
+        self.recv_errors = 0
+
+    # --- life -----------------------------------------------------------------------------
+    def __enter__(self) -> "MotorBus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Disable the motors (if enabled) and shut the bus down (if we opened it)."""
+        try:
+            if self.enabled:
+                self.disable()
+        finally:
+            if self._owns_bus:
+                self._bus.shutdown()
+
+    # --- frames in and out ------------------------------------------------------------------
+    def _send(self, frame: Frame) -> bool:
+        fd = self.bus_config.fd
+        msg = can.Message(
+            arbitration_id=frame.arbitration_id,
+            data=frame.data,
+            is_extended_id=False,
+            is_fd=fd,
+            bitrate_switch=fd,
+        )
+        try:
+            self._bus.send(msg)
+            return True
+        except can.CanError as exc:  # e.g. a full transmit queue: the motor just misses a frame
+            self.send_errors += 1
+            log.warning("CAN send of %s failed: %s", frame, exc)
+            return False
+
+    def _recv(self, timeout_s: float) -> "Frame | None":
+        try:
+            msg = self._bus.recv(timeout=max(0.0, timeout_s))
+        except can.CanError as exc:
+            self.recv_errors += 1
+            log.warning("CAN receive failed: %s", exc)
+            return None
+        if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            return None
+        if len(msg.data) > 8:
+            self.foreign_frames += 1
+            return None
+        return Frame(msg.arbitration_id, bytes(msg.data))
+
+    def _feedback_of(self, frame: Frame) -> "tuple[int, Feedback] | None":
+        """(motor index, feedback) if `frame` is a valid feedback frame of one of our motors."""
+        i = self._index_by_recv_id.get(frame.arbitration_id)
+        if i is None:
+            self.foreign_frames += 1
+            return None
+        motor = self.motors[i]
+        if looks_like_system_reply(frame, motor.config.send_id):
+            return None  # a stray register reply, not feedback
+        try:
+            fb = decode_feedback(frame, motor.config.limits)
+        except FrameError:
+            motor.bad_frames += 1
+            return None
+        if fb.motor_id != motor.config.send_id & 0xF:
+            motor.bad_frames += 1
+            return None
+        return i, fb
+
+    def _collect(self, expected: "set[int]", deadline: float) -> dict[int, Feedback]:
+        """Feedback frames until each motor index in `expected` has answered once, or `deadline`.
+
+        Feedback from other motors (or a second one from the same motor) counts as late.
+        """
+        answers: dict[int, Feedback] = {}
+        while len(answers) < len(expected):
+            remaining = deadline - mono_s()
+            if remaining <= 0:
+                break
+            frame = self._recv(remaining)
+            if frame is None:
+                continue
+            found = self._feedback_of(frame)
+            if found is None:
+                continue
+            i, fb = found
+            on_time = i in expected and i not in answers
+            self.motors[i].record_feedback(fb, mono_s(), late=not on_time)
+            if on_time:
+                answers[i] = fb
+        return answers
+
+    def _drain(self) -> None:
+        """Read what is pending (late answers) so that it is not taken for the next answers."""
+        for _ in range(MAX_DRAIN_FRAMES):
+            frame = self._recv(0.0)
+            if frame is None:
+                return
+            found = self._feedback_of(frame)
+            if found is not None:
+                self.motors[found[0]].record_feedback(found[1], mono_s(), late=True)
+
+    def _motor_index(self, key: "int | str") -> int:
+        if isinstance(key, int):
+            return key
+        for i, m in enumerate(self.motors):
+            if m.name == key:
+                return i
+        raise KeyError(f"no motor named {key!r}")
+
+    def _exchange(self, frames: dict[int, Frame], timeout_s: float) -> dict[int, Feedback]:
+        """Send one frame per motor index, collect one feedback each."""
+        self._drain()
+        now = mono_s()
+        for i, frame in frames.items():
+            self._send(frame)
+            self.motors[i].record_command(now)
+        answers = self._collect(set(frames), now + timeout_s)
+        for i in frames:
+            if i not in answers:
+                self.motors[i].record_missed()
+        return answers
+
+    # --- enable / disable -------------------------------------------------------------------
+    def enable(self) -> None:
+        """Enable every motor. Raises (after disabling all) if one does not answer or reports an error."""
+        self._drain()
+        if self.arm.command_timeout_s is not None:
+            self._write_command_timeouts(self.arm.command_timeout_s)
+        pending = set(range(len(self.motors)))
+        for _ in range(self.arm.enable_attempts):
+            frames = {i: enable_frame(self.motors[i].config.send_id) for i in sorted(pending)}
+            answers = self._exchange(frames, self.arm.reply_timeout_s)
+            errors = [i for i, fb in answers.items() if fb.is_error]
+            if errors:
+                self._fault(
+                    MotorFault,
+                    "enable failed: " + "; ".join(self.motors[i].error_message() for i in errors)
+                    + " (clear the cause, then clear_errors())",
+                    errors,
+                )
+            pending -= {i for i, fb in answers.items() if fb.state == MotorState.ENABLED}
+            if not pending:
+                break
+        if pending:
+            silent = sorted(i for i in pending if self.motors[i].consecutive_missed > 0)
+            stuck = sorted(pending - set(silent))
+            parts = []
+            if silent:
+                parts.append(
+                    "no answer from " + ", ".join(self._describe_ids(i) for i in silent)
+                    + " (check power, wiring, termination, bitrate and ids)"
+                )
+            if stuck:
+                parts.append("still disabled: " + ", ".join(self.motors[i].config.label for i in stuck))
+            kind = MotorsNotAnswering if silent else MotorFault
+            self._fault(kind, f"enable failed after {self.arm.enable_attempts} attempts: " + "; ".join(parts), silent + stuck)
+        self.enabled = True
+        now = mono_s()
+        for m in self.motors:
+            m.restart_silence_clock(now)
+
+    def _describe_ids(self, i: int) -> str:
+        c = self.motors[i].config
+        return f"{c.name} ({c.motor_type}, id 0x{c.send_id:02X}, feedback id 0x{c.recv_id:02X})"
+
+    def _write_command_timeouts(self, timeout_s: float) -> None:
+        units = max(1, round(timeout_s / COMMAND_TIMEOUT_UNIT_S))
+        silent = [i for i in range(len(self.motors)) if not self.write_register(i, Register.TIMEOUT, units)]
+        if silent:
+            self._fault(
+                MotorsNotAnswering,
+                "enable failed: no answer to the command-timeout register write from "
+                + ", ".join(self._describe_ids(i) for i in silent),
+                silent,
+            )
+
+    def disable(self) -> list[str]:
+        """Disable every motor, best effort (never raises on bus errors). Returns the names of the
+        motors that did not confirm."""
+        self.enabled = False
+        pending = set(range(len(self.motors)))
+        for _ in range(2):  # one retry for motors that did not answer
+            try:
+                answers = self._exchange(
+                    {i: disable_frame(self.motors[i].config.send_id) for i in sorted(pending)},
+                    self.arm.reply_timeout_s,
+                )
+            except Exception as exc:  # never let a failing bus stop the shutdown path
+                log.error("disable: %s", exc)
+                break
+            pending -= set(answers)
+            if not pending:
+                break
+        names = [self.motors[i].name for i in sorted(pending)]
+        if names:
+            log.error("disable: no answer from %s", ", ".join(names))
+        return names
+
+    def clear_errors(self) -> dict[str, "Feedback | None"]:
+        """Send clear-error to every motor (motors stay disabled). Returns each motor's answer."""
+        answers = self._exchange(
+            {i: clear_error_frame(m.config.send_id) for i, m in enumerate(self.motors)}, self.arm.reply_timeout_s
+        )
+        return {m.name: answers.get(i) for i, m in enumerate(self.motors)}
+
+    def set_zero(self, key: "int | str") -> "Feedback | None":
+        """Make the motor's current position its zero."""
+        i = self._motor_index(key)
+        return self._exchange({i: set_zero_frame(self.motors[i].config.send_id)}, self.arm.reply_timeout_s).get(i)
+
+    def _fault(self, kind: type, message: str, indices: Sequence[int]) -> None:
+        """Disable everything, then raise `kind` naming the motors at `indices`."""
+        self.disable()
+        names = tuple(self.motors[i].name for i in indices)
+        codes = tuple(None if self.motors[i].consecutive_missed else self.motors[i].state for i in indices)
+        raise kind(message, names, codes)
+
+    # --- the control loop -------------------------------------------------------------------
+    def send_mit(self, commands: Sequence[MitCommand]) -> list["Feedback | None"]:
+        """Send one MIT command to each motor and collect one feedback each (None: missed).
+
+        Values are clamped to each motor type's ranges; NaN is rejected before anything is sent.
+        Raises MotorFault (after disabling all) if a motor reports an error or has dropped out of
+        enable, MotorsNotAnswering if one has been silent longer than the silence limit.
+        """
+        if not self.enabled:
+            raise RuntimeError("the motors are not enabled: call enable() first")
+        if len(commands) != len(self.motors):
+            raise ValueError(f"{len(commands)} commands for {len(self.motors)} motors")
+        frames = {
+            i: encode_mit_command(m.config.send_id, m.config.limits, cmd)
+            for i, (m, cmd) in enumerate(zip(self.motors, commands))
+        }
+        answers = self._exchange(frames, self.arm.feedback_deadline_s)
+        self._check(answers)
+        return [answers.get(i) for i in range(len(self.motors))]
+
+    def send_torques(self, tau: Sequence[float]) -> list["Feedback | None"]:
+        """Pure torque commands (kp = kd = 0), tau[n] in N·m."""
+        return self.send_mit([MitCommand.torque(float(t)) for t in tau])
+
+    def _check(self, answers: dict[int, Feedback]) -> None:
+        errors = [i for i, m in enumerate(self.motors) if m.has_error]
+        if errors:
+            self._fault(MotorFault, "; ".join(self.motors[i].error_message() for i in errors), errors)
+        dropped = [i for i, fb in answers.items() if fb.state == MotorState.DISABLED]
+        if dropped:
+            self._fault(
+                MotorFault,
+                "; ".join(fault_message(self.motors[i].config, MotorState.DISABLED) + " while enabled" for i in dropped),
+                dropped,
+            )
+        now = mono_s()
+        silent = [i for i, m in enumerate(self.motors) if m.silent_for(now) > self.arm.silence_limit_s]
+        if silent:
+            self._fault(
+                MotorsNotAnswering,
+                "; ".join(
+                    f"{self.motors[i].config.label}: no feedback for {self.motors[i].silent_for(now) * 1000:.0f} ms "
+                    f"({self.motors[i].consecutive_missed} commands unanswered)"
+                    for i in silent
+                ),
+                silent,
+            )
+
+    def state_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Newest feedback of every motor: q[n] rad, dq[n] rad/s, tau[n] N·m."""
+        return (
+            np.array([m.q for m in self.motors]),
+            np.array([m.dq for m in self.motors]),
+            np.array([m.tau for m in self.motors]),
+        )
+
+    # --- registers, refresh, scan -----------------------------------------------------------
+    def _await_system_reply(self, i: int, op: SystemOp, register: int, timeout_s: float) -> "Frame | None":
+        deadline = mono_s() + timeout_s
+        send_id = self.motors[i].config.send_id
+        while True:
+            remaining = deadline - mono_s()
+            if remaining <= 0:
+                return None
+            frame = self._recv(remaining)
+            if frame is None:
+                continue
+            # The reply may come on any id (a motor with another MST_ID than configured).
+            if is_register_reply(frame, send_id, op, register):
+                return frame
+            found = self._feedback_of(frame)
+            if found is not None:
+                self.motors[found[0]].record_feedback(found[1], mono_s(), late=True)
+
+    def read_register(self, key: "int | str", register: int, timeout_s: "float | None" = None):
+        """The value of `register` of a motor (int or float), or None if it did not answer."""
+        i = self._motor_index(key)
+        self._drain()
+        self._send(encode_register_read(self.motors[i].config.send_id, register))
+        reply = self._await_system_reply(i, SystemOp.READ, register, timeout_s or self.arm.reply_timeout_s)
+        return None if reply is None else decode_register_reply(reply).value
+
+    def write_register(self, key: "int | str", register: int, value, timeout_s: "float | None" = None) -> bool:
+        """Write a register (in the motor's RAM); True if the motor echoed the write."""
+        i = self._motor_index(key)
+        self._drain()
+        self._send(encode_register_write(self.motors[i].config.send_id, register, value))
+        reply = self._await_system_reply(i, SystemOp.WRITE, register, timeout_s or self.arm.reply_timeout_s)
+        return reply is not None
+
+    def refresh(self, key: "int | str", timeout_s: "float | None" = None) -> "Feedback | None":
+        """Ask one motor for a feedback frame without commanding anything."""
+        i = self._motor_index(key)
+        return self._exchange({i: encode_refresh(self.motors[i].config.send_id)}, timeout_s or self.arm.reply_timeout_s).get(i)
+
+    def scan(self, timeout_s: "float | None" = None) -> list[ScanResult]:
+        """What every configured motor says about itself. Moves nothing: only refresh requests
+        and register reads on 0x7FF, no enable, no command."""
+        results = []
+        for i, m in enumerate(self.motors):
+            c = m.config
+            fb = self.refresh(i, timeout_s)
+            master_id = self.read_register(i, Register.MST_ID, timeout_s)
+            if fb is None and master_id is None:
+                results.append(ScanResult(c.name, c.motor_type, c.send_id, c.recv_id, answered=False))
+                continue
+            control_mode = self.read_register(i, Register.CTRL_MODE, timeout_s)
+            timeout_units = self.read_register(i, Register.TIMEOUT, timeout_s)
+            pmax, vmax, tmax = (self.read_register(i, r, timeout_s) for r in (Register.PMAX, Register.VMAX, Register.TMAX))
+            ranges = None
+            if None not in (pmax, vmax, tmax):
+                ranges = (round(pmax, 3), round(vmax, 3), round(tmax, 3))
+            results.append(
+                ScanResult(
+                    c.name,
+                    c.motor_type,
+                    c.send_id,
+                    c.recv_id,
+                    answered=True,
+                    state=None if fb is None else int(fb.state),
+                    t_mos=None if fb is None else fb.t_mos,
+                    t_rotor=None if fb is None else fb.t_rotor,
+                    position=None if fb is None else fb.p,
+                    master_id=master_id,
+                    control_mode=control_mode,
+                    command_timeout_units=timeout_units,
+                    ranges=ranges,
+                    matching_types=tuple(types_matching_limits(*ranges)) if ranges else (),
+                )
+            )
+        return results
