@@ -20,7 +20,9 @@ from hw_core.paths import REPO_ROOT, TASKS
 from hw_core.transport import TlsConfig, TransportConfig
 from schemas import N_JOINTS
 
-PROCESS_NAMES = ("camera", "inference", "logger")
+PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics")
+DEVICES = ("emulated", "real")
+PREDICTORS = ("replay", "virtual_wall")
 
 
 class ConfigError(ValueError):
@@ -50,6 +52,9 @@ class SafetyConfig:
     recover_after_ok: int = 3              # on-time predictions in a row to return to RUN
     heartbeat_timeout_ms: float = 500.0    # a later heartbeat means a hung process → SAFE
     startup_grace_s: float = 15.0          # time allowed for processes to come up
+    # The total torque a leader motor may get on the wire (gravity compensation + feedback).
+    wire_clamp_nm: list[float] = field(default_factory=lambda: [15.0, 15.0, 8.0, 8.0, 3.0, 3.0, 3.0, 2.0])
+    status_timeout_ms: float = 500.0       # arm_can without a fresh SystemStatus renders no feedback
 
 
 @dataclass
@@ -69,6 +74,80 @@ class CameraConfig:
 
 
 @dataclass
+class HandConfig:
+    """The emulated operator's hand on an emulated leader (ignored for a real arm)."""
+
+    script: str = "sine"                   # sine (sway around home), press (into a joint), none
+    press_joint: str = "joint4"
+    press_offset_rad: float = 0.4          # how far past home the hand pushes
+    press_ramp_s: float = 1.0
+    press_hold_s: float = 3.0
+
+
+@dataclass
+class WallConfig:
+    """A joint-space contact for an emulated follower (ignored for a real arm)."""
+
+    enabled: bool = False
+    joint: str = "joint4"
+    position_rad: float = 1.35
+    stiffness_nm_per_rad: float = 60.0
+    side: str = "above"                    # the wall blocks q above position_rad (or "below")
+
+
+@dataclass
+class ArmSection:
+    """One arm on its CAN bus: real hardware or the emulated arm, by `device`."""
+
+    device: str = "emulated"
+    interface: str = "virtual"             # python-can interface: socketcan, pcan, slcan, kvaser, …
+    channel: str = ""                      # "" with an emulated arm: a private virtual channel
+    bitrate: int = 1_000_000
+    fd: bool = False
+    data_bitrate: int = 5_000_000
+    loop_hz: float = 500.0
+    publish_hz: float = 100.0
+    motor_command_timeout_ms: float = 100.0  # motors drop out of enable without commands (0xD)
+    ramp_s: float = 0.5
+    velocity_limit_rad_s: list[float] = field(default_factory=lambda: [6.0] * 8)
+    gravity_compensation: bool = True      # leader: its own g(q); follower: g(q) feed-forward
+    follow: str = "leader"                 # follower: track leader/state or follower/cmd
+    kp: list[float] = field(default_factory=lambda: [240.0, 240.0, 240.0, 240.0, 24.0, 31.0, 25.0, 16.0])
+    kd: list[float] = field(default_factory=lambda: [3.0, 3.0, 3.0, 3.0, 0.2, 0.2, 0.2, 0.2])
+    max_speed_rad_s: list[float] = field(default_factory=lambda: [3.0] * 8)
+    command_timeout_ms: float = 200.0      # follower: hold position when commands stop
+    hand: HandConfig = field(default_factory=HandConfig)
+    wall: WallConfig = field(default_factory=WallConfig)
+
+
+@dataclass
+class HapticsConfig:
+    rate_hz: float = 200.0
+    filter: str = "kalman"                 # kalman or lowpass
+    gain: list[float] = field(default_factory=lambda: [1.0] * 8)
+    rate_limit_nm_per_s: float = 60.0
+    fade_s: float = 0.2
+    lowpass_cutoff_hz: float = 6.0
+    kalman_process_var: float = 50.0
+    kalman_measurement_var: float = 0.2
+
+
+@dataclass
+class RobotConfig:
+    mount: str = "body"                    # body (OpenArm's own mount) or table
+
+
+@dataclass
+class VirtualWallConfig:
+    """The classic haptic test world: one joint meets a spring wall at `position_rad`."""
+
+    joint: str = "joint4"
+    position_rad: float = 1.35
+    stiffness_nm_per_rad: float = 20.0
+    side: str = "above"                    # blocks q above position_rad (or "below")
+
+
+@dataclass
 class ReplayConfig:
     episode: str = "data/episodes/replay_demo.mcap"
     camera_topic: str = "/camera/head/image"
@@ -78,8 +157,9 @@ class ReplayConfig:
 
 @dataclass
 class InferenceConfig:
-    predictor: str = "replay"              # replay (physics and learned come later)
+    predictor: str = "replay"              # replay, virtual_wall
     replay: ReplayConfig = field(default_factory=ReplayConfig)
+    virtual_wall: VirtualWallConfig = field(default_factory=VirtualWallConfig)
 
 
 @dataclass
@@ -99,6 +179,10 @@ class TaskConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     inference: InferenceConfig = field(default_factory=InferenceConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
+    leader: ArmSection = field(default_factory=ArmSection)
+    follower: ArmSection = field(default_factory=ArmSection)
+    haptics: HapticsConfig = field(default_factory=HapticsConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
     source_path: str = ""                  # where it was loaded from (not a TOML key)
 
     def validate(self, where: str) -> None:
@@ -125,8 +209,35 @@ class TaskConfig:
             bad("[camera] width/height", "must be ≥ 8 pixels")
         if self.camera.fps <= 0:
             bad("[camera] fps", "must be > 0")
-        if self.inference.predictor not in ("replay",):
-            bad("[inference] predictor", f"unknown predictor {self.inference.predictor!r} (known: replay)")
+        if self.inference.predictor not in PREDICTORS:
+            bad("[inference] predictor", f"unknown predictor {self.inference.predictor!r} "
+                                         f"(known: {', '.join(PREDICTORS)})")
+        for name in ("wire_clamp_nm",):
+            values = getattr(self.safety, name)
+            if len(values) != N_JOINTS or any(not math.isfinite(v) or v < 0 for v in values):
+                bad(f"[safety] {name}", f"expected {N_JOINTS} finite numbers ≥ 0")
+        for role in ("leader", "follower"):
+            arm = getattr(self, role)
+            if arm.device not in DEVICES:
+                bad(f"[{role}] device", f"{arm.device!r} is not one of {', '.join(DEVICES)}")
+            if arm.device == "real" and not arm.channel:
+                bad(f"[{role}] channel", "a real arm needs its CAN channel (e.g. can0)")
+            for key in ("velocity_limit_rad_s", "kp", "kd", "max_speed_rad_s"):
+                if len(getattr(arm, key)) != N_JOINTS:
+                    bad(f"[{role}] {key}", f"expected {N_JOINTS} numbers, got {len(getattr(arm, key))}")
+            if arm.follow not in ("leader", "command"):
+                bad(f"[{role}] follow", "must be leader or command")
+            if arm.hand.script not in ("sine", "press", "none"):
+                bad(f"[{role}.hand] script", "must be sine, press or none")
+            if arm.loop_hz < 100 or arm.publish_hz <= 0:
+                bad(f"[{role}] loop_hz", "the CAN loop needs ≥ 100 Hz and publish_hz > 0")
+        h = self.haptics
+        if h.filter not in ("kalman", "lowpass"):
+            bad("[haptics] filter", f"{h.filter!r}: must be kalman or lowpass")
+        if len(h.gain) != N_JOINTS or any(g < 0 for g in h.gain):
+            bad("[haptics] gain", f"expected {N_JOINTS} numbers ≥ 0")
+        if self.robot.mount not in ("body", "table"):
+            bad("[robot] mount", "must be body or table")
 
     @property
     def period_s(self) -> float:
@@ -254,6 +365,7 @@ def save_resolved(cfg: TaskConfig, path: Path) -> None:
 
 
 __all__ = [
+    "ArmSection", "HapticsConfig", "HandConfig", "RobotConfig", "VirtualWallConfig", "WallConfig",
     "CameraConfig", "ConfigError", "InferenceConfig", "LoggerConfig", "PROCESS_NAMES",
     "ReplayConfig", "RigConfig", "SafetyConfig", "TaskConfig", "TlsConfig", "TransportConfig",
     "load_task", "save_resolved", "task_path",

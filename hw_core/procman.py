@@ -92,8 +92,16 @@ class Child:
         self.proc = None
 
 
+# Process names of a task config → (module of processes/, extra arguments).
+PROCESS_MODULES = {
+    "leader": ("arm_can", ["--role", "leader"]),
+    "follower": ("arm_can", ["--role", "follower"]),
+}
+
+
 def process_argv(name: str, config_path: Path, run_dir: Path) -> list[str]:
-    return [sys.executable, "-m", f"processes.{name}", "--config", str(config_path),
+    module, extra = PROCESS_MODULES.get(name, (name, []))
+    return [sys.executable, "-m", f"processes.{module}", *extra, "--config", str(config_path),
             "--run-dir", str(run_dir)]
 
 

@@ -59,6 +59,8 @@ class Supervision:
     required: list[str]
     started_at: float
     period_s: float
+    expects_predictions: bool = True  # False when the task runs no inference (phase 1)
+    all_up_once: bool = False         # every required process has been healthy at least once
     estop: bool = False
     deadline_misses: int = 0
     consecutive_misses: int = 0
@@ -141,7 +143,10 @@ class Supervision:
         bad = self.unhealthy(now)
         starting = now - self.started_at < self.safety.startup_grace_s
         if bad:
-            return ("STARTING" if starting and not self.first_prediction else "SAFE"), "; ".join(bad)
+            return ("STARTING" if starting and not self.all_up_once else "SAFE"), "; ".join(bad)
+        self.all_up_once = True
+        if not self.expects_predictions:
+            return "RUN", ""
         if not self.first_prediction:
             if starting:
                 return "STARTING", "waiting for the first prediction"

@@ -44,7 +44,8 @@ def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
         alive = t.liveliness_watch()
 
         start = mono_s()
-        sup = Supervision(cfg.safety, required=names, started_at=start, period_s=cfg.period_s)
+        sup = Supervision(cfg.safety, required=names, started_at=start, period_s=cfg.period_s,
+                          expects_predictions="inference" in names)
         feedback_enabled = cfg.feedback.enabled
         for child in children:
             child.start()

@@ -283,11 +283,13 @@ class MotorBus:
         """
         answers: dict[int, Feedback] = {}
         while len(answers) < len(expected):
+            # Past the deadline, still take what already arrived: a host that was descheduled
+            # while sending must not count answers waiting in the receive queue as missed.
             remaining = deadline - mono_s()
-            if remaining <= 0:
-                break
-            frame = self._recv(remaining)
+            frame = self._recv(max(0.0, remaining))
             if frame is None:
+                if remaining <= 0:
+                    break
                 continue
             found = self._feedback_of(frame)
             if found is None:

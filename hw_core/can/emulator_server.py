@@ -5,6 +5,9 @@
 - `attach(bus, emulator)`: a started server.
 - `EmulatedBus`: an emulated OpenArm on a fresh python-can `virtual` channel of this process;
   open a `MotorBus` on its `bus_config` to talk to it.
+- `InProcessArmBus`: an emulated arm wired straight into a python-can bus object, for the
+  arm_can process: answers at once, no thread and no message copies, so a 500 Hz CAN loop
+  of an emulated arm costs about what it costs with a real adapter.
 
 With `bus.py`, the only module importing python-can.
 """
@@ -13,6 +16,7 @@ import logging
 import threading
 import time
 import uuid
+from collections import deque
 
 import can
 
@@ -187,3 +191,46 @@ def run_emulated_arm(
     finally:
         bus.shutdown()
     return server
+
+
+class InProcessArmBus(can.BusABC):
+    """A python-can bus whose other end is an `ArmEmulator`, in the sending thread.
+
+    Every frame sent is answered at once (as real motors answer within ~0.1 ms), and before
+    it is handled the plant advances by the real time since the previous frame (the motors
+    hold their newest command in between). After a long pause (a stopped process) the arm
+    advances at most `max_gap_s`, enough for the motors' command timeout to fire.
+    """
+
+    def __init__(self, emulator: ArmEmulator, max_gap_s: float = 0.25, min_step_s: float = 0.001,
+                 **kwargs):
+        super().__init__(channel="in-process-arm", **kwargs)
+        self.channel_info = "in-process emulated arm"
+        self.emulator = emulator
+        self.max_gap_s = max_gap_s
+        self.min_step_s = min_step_s  # the 8 frames of one cycle share one plant step
+        self._replies: deque = deque()
+        self._last = time.monotonic()
+
+    def send(self, msg: can.Message, timeout: "float | None" = None) -> None:
+        now = time.monotonic()
+        gap = now - self._last
+        if gap >= self.min_step_s:
+            self._last = now
+            self.emulator.advance(min(gap, self.max_gap_s))
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or len(msg.data) > 8:
+            return
+        for reply in self.emulator.handle(Frame(msg.arbitration_id, bytes(msg.data))):
+            self._replies.append(can.Message(arbitration_id=reply.arbitration_id, data=reply.data,
+                                             is_extended_id=False, timestamp=now))
+
+    def _recv_internal(self, timeout: "float | None"):
+        if self._replies:
+            return self._replies.popleft(), False
+        if timeout:  # nothing will arrive unless we send: a silent motor, so wait it out
+            time.sleep(min(timeout, 0.05))
+        return None, False
+
+    def shutdown(self) -> None:
+        self._replies.clear()
+        super().shutdown()

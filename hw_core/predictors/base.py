@@ -2,7 +2,8 @@
 
 One `step(action)` is one world step: the newest commanded joint positions a_{k-1} in, the
 next frame and the 8 joint torques out, from one call (for the learned model: one forward
-pass). Backends: `replay` (a recorded episode), later `physics` and `learned`.
+pass). Backends: `replay` (a recorded episode), `virtual_wall` (the haptic test world), and
+`physics` / `learned` as they land.
 """
 
 from __future__ import annotations
@@ -48,4 +49,10 @@ def make_predictor(cfg) -> Predictor:
         r = cfg.inference.replay
         return ReplayPredictor(cfg.resolve(r.episode), r.camera_topic, r.torque_topic,
                                rate_hz=cfg.rig.rate_hz, loop=r.loop)
+    if name == "virtual_wall":
+        from hw_core.predictors.virtual_wall import VirtualWallPredictor
+
+        w = cfg.inference.virtual_wall
+        return VirtualWallPredictor(w.joint, w.position_rad, w.stiffness_nm_per_rad, w.side,
+                                    mount=cfg.robot.mount)
     raise PredictorError(f"unknown predictor {name!r} (set [inference] predictor)")

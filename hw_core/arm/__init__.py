@@ -1,0 +1,1 @@
+"""Arm control laws (pure) and the arm device (real CAN bus or emulated arm)."""

@@ -1,0 +1,72 @@
+"""Open an arm by config: a real OpenArm on its CAN bus, or the emulated arm.
+
+Both paths end in the same `MotorBus` speaking the Damiao MIT protocol: the emulated arm is
+motor emulators behind a python-can bus object of this process (`InProcessArmBus`), on top
+of an arm integrated with Pinocchio (plus, for a leader, the emulated operator's hand; for a follower, an optional
+joint-space contact wall).
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from typing import Iterator
+
+from hw_core.can.bus import ArmConfig, BusConfig, MotorBus
+from hw_core.config import ArmSection
+from hw_core.robot.plant import (
+    ContactWall, OperatorHand, PinocchioArmPlant, PressScript, SineScript, load_plant_data,
+)
+
+
+def bus_config(arm: ArmSection) -> BusConfig:
+    return BusConfig(interface=arm.interface, channel=arm.channel, bitrate=arm.bitrate, fd=arm.fd,
+                     data_bitrate=arm.data_bitrate)
+
+
+def arm_config(arm: ArmSection) -> ArmConfig:
+    timeout = arm.motor_command_timeout_ms / 1000.0 if arm.motor_command_timeout_ms > 0 else None
+    return ArmConfig(command_timeout_s=timeout)
+
+
+def operator_hand(arm: ArmSection) -> OperatorHand | None:
+    hand = arm.hand
+    if hand.script == "none":
+        return None
+    if hand.script == "press":
+        home = load_plant_data()["operator_hand"]["home"]
+        return OperatorHand(PressScript(home, hand.press_joint, hand.press_offset_rad,
+                                        ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s,
+                                        start_s=1.0))
+    return OperatorHand(SineScript.default())
+
+
+def emulated_plant(role: str, arm: ArmSection, mount: str) -> PinocchioArmPlant:
+    home = load_plant_data()["operator_hand"]["home"]
+    external = None
+    if role == "leader":
+        external = operator_hand(arm)
+    elif arm.wall.enabled:
+        w = arm.wall
+        external = ContactWall(w.joint, w.position_rad, stiffness=w.stiffness_nm_per_rad, side=w.side)
+    return PinocchioArmPlant(mount=mount, q0=home, external=external)
+
+
+@contextmanager
+def open_arm(role: str, arm: ArmSection, mount: str) -> Iterator[tuple[MotorBus, object]]:
+    """(motor bus, plant or None). The bus disables every motor when the block ends."""
+    if arm.device == "real":
+        with MotorBus(bus_config(arm), arm_config(arm)) as motors:
+            yield motors, None
+        return
+    from hw_core.can.emulator import ArmEmulator
+    from hw_core.can.emulator_server import InProcessArmBus
+
+    plant = emulated_plant(role, arm, mount)
+    # Motor law at 1 kHz: the plant's own substep, stable for OpenArm's gains.
+    emulated = InProcessArmBus(ArmEmulator(plant, substep_s=0.001))
+    try:
+        with MotorBus(BusConfig(interface="virtual", channel="in-process-arm"), arm_config(arm),
+                      bus=emulated) as motors:
+            yield motors, plant
+    finally:
+        emulated.shutdown()

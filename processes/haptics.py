@@ -1,0 +1,58 @@
+"""Haptics process: Predictions (10 Hz) → smooth, clamped TorqueCommands (≥ 200 Hz).
+
+τ_render = −gain ⊙ (τ̂ − g(q_cmd)) (sign convention in hw_core/haptics/render.py), filtered
+(Kalman or low-pass), faded out when feedback is off or the mode is DEGRADED, cut at once in
+SAFE / ESTOP or without a fresh supervisor status, rate-limited, clamped. TorqueCommands keep
+streaming with feedback off, so prediction and logging go on.
+"""
+
+import sys
+
+import numpy as np
+
+from hw_core import topics
+from hw_core.clock import mono_s
+from hw_core.haptics.filters import make_filter
+from hw_core.haptics.render import HapticRenderer
+from hw_core.robot.model import RobotModel
+from hw_core.runtime import ProcessRuntime, process_args
+from schemas import TorqueCommand
+
+
+def main(argv=None) -> int:
+    cfg, _ = process_args("haptics", argv)
+    h = cfg.haptics
+    model = RobotModel.load(cfg.robot.mount)
+    renderer = HapticRenderer(
+        model.gravity,
+        make_filter(h.filter, h.lowpass_cutoff_hz, h.kalman_process_var, h.kalman_measurement_var,
+                    hold_after_s=1.5 * cfg.period_s),
+        gain=np.array(h.gain), clamp_nm=np.array(cfg.safety.torque_clamp_nm),
+        rate_limit_nm_per_s=h.rate_limit_nm_per_s, fade_s=h.fade_s)
+    status_timeout = cfg.safety.status_timeout_ms / 1000
+    with ProcessRuntime("haptics", cfg) as rt:
+        predictions = rt.transport.subscriber(topics.WORLD_PREDICTION, keep_all=True)
+        status_sub = rt.transport.subscriber(topics.SUPERVISOR_STATUS, keep_all=False)
+        pub = rt.transport.publisher(topics.LEADER_TORQUE_CMD)
+        mode, feedback_enabled, status_at = "STARTING", False, -np.inf
+        last = mono_s()
+        for cycle in rt.loop(h.rate_hz):
+            now = mono_s()
+            dt, last = now - last, now
+            status = status_sub.latest()
+            if status is not None:
+                mode, feedback_enabled, status_at = status.mode, status.feedback_enabled, now
+            for p in predictions.drain():
+                # g at the commanded configuration the prediction was made for.
+                renderer.on_prediction(p.step, np.array(p.tau_hat), np.array(p.action))
+            fresh = now - status_at <= status_timeout
+            cut = not fresh or mode in ("SAFE", "ESTOP", "STARTING")
+            allowed = fresh and mode == "RUN" and feedback_enabled
+            tau = renderer.step(dt, allowed, cut=cut)
+            pub.put(TorqueCommand(tau=tau, step=max(-1, renderer.last_step),
+                                  feedback_on=bool(renderer.weight > 0)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
