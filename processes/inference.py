@@ -49,9 +49,10 @@ def main(argv=None) -> int:
             t0 = mono_s()
             out = predictor.step(action)
             latency_ms = (mono_s() - t0) * 1000.0
+            used = action if out.action is None else out.action
             pub.put(Prediction(step=tick.step, frame_format=out.frame_format, width=out.width,
                                height=out.height, frame=out.frame, tau_hat=out.tau,
-                               action=action, latency_ms=latency_ms,
+                               action=used, latency_ms=latency_ms,
                                predictor=predictor.name, model_id=predictor.model_id))
     return 0
 

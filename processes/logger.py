@@ -21,14 +21,18 @@ from schemas.logform import log_records
 
 def episode_metadata(cfg, episode_id: str) -> dict[str, str]:
     inference = cfg.inference
-    model_id = (f"replay:{inference.replay.episode}" if inference.predictor == "replay"
-                else inference.predictor)
+    if "inference" not in cfg.rig.processes:
+        model_id = "none"  # phase 1: a recording of the world itself
+    elif inference.predictor == "replay":
+        model_id = f"replay:{inference.replay.episode}"
+    else:
+        model_id = inference.predictor
     return {
         "task": cfg.task.name,
         "episode": episode_id,
         "config": json.dumps({k: v for k, v in cfg.to_dict().items() if k != "source_path"}),
         "model_id": model_id,
-        "predictor": inference.predictor,
+        "predictor": inference.predictor if "inference" in cfg.rig.processes else "none",
         "software_version": software_version(),
         "started_ns": str(stamp_ns()),
     }

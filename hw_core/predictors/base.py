@@ -25,6 +25,9 @@ class StepOutput:
     width: int
     height: int
     tau: np.ndarray       # (8,) N·m, joint order joint1..7, gripper
+    # The commanded positions the prediction is for, when the predictor does not use the live
+    # command (replay: the recorded command, so that haptics subtracts the right gravity).
+    action: np.ndarray | None = None
 
 
 class Predictor(ABC):

@@ -2,8 +2,9 @@
 
 A real use: feeling recorded play data on the leader, to tune the haptic filter. The
 recording is resampled on the world-step grid: step k shows the newest frame and the newest
-measured torque logged at or before t0 + k·period. The commanded action is ignored (the
-recording does not react), which is what replay means.
+measured torque logged at or before t0 + k·period. The live command is ignored (the
+recording does not react, which is what replay means): each step reports the recorded
+command as its action, so haptics subtracts gravity at the pose the torque was measured in.
 """
 
 from __future__ import annotations
@@ -55,6 +56,8 @@ class ReplayPredictor(Predictor):
             raise PredictorError(f"replay episode {episode}: images and torques do not overlap in time")
         self._images = images
         self._tau = np.array([body["tau"] for _, body in states], dtype=np.float64).reshape(-1, N_JOINTS)
+        # The measured follower pose stands in for the command where none was recorded.
+        self._q = np.array([body["q"] for _, body in states], dtype=np.float64).reshape(-1, N_JOINTS)
         try:
             h, w = decode_image(images[0][2]).shape[:2]
         except CameraError as exc:
@@ -75,4 +78,4 @@ class ReplayPredictor(Predictor):
         self.k += 1
         _, fmt, data = self._images[image_index]
         return StepOutput(frame=data, frame_format=fmt, width=self.width, height=self.height,
-                          tau=self._tau[state_index].copy())
+                          tau=self._tau[state_index].copy(), action=self._q[state_index].copy())
