@@ -23,6 +23,7 @@ from schemas import N_JOINTS
 PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics")
 DEVICES = ("emulated", "real")
 PREDICTORS = ("replay", "virtual_wall")
+FAULT_KINDS = ("none", "over_temperature", "over_current", "silence", "corrupt")
 
 
 class ConfigError(ValueError):
@@ -80,6 +81,7 @@ class HandConfig:
     script: str = "sine"                   # sine (sway around home), press (into a joint), none
     press_joint: str = "joint4"
     press_offset_rad: float = 0.4          # how far past home the hand pushes
+    press_start_s: float = 1.0            # after the arm is enabled
     press_ramp_s: float = 1.0
     press_hold_s: float = 3.0
 
@@ -91,8 +93,17 @@ class WallConfig:
     enabled: bool = False
     joint: str = "joint4"
     position_rad: float = 1.35
-    stiffness_nm_per_rad: float = 60.0
+    stiffness_nm_per_rad: float = 1000.0   # stiff, like a table: far above the follower kp
     side: str = "above"                    # the wall blocks q above position_rad (or "below")
+
+
+@dataclass
+class FaultConfig:
+    """A fault injected into an emulated arm `after_s` seconds after enabling (fault drills)."""
+
+    kind: str = "none"                     # none, over_temperature, over_current, silence, corrupt
+    motor: str = "joint3"
+    after_s: float = 2.0
 
 
 @dataclass
@@ -118,6 +129,7 @@ class ArmSection:
     command_timeout_ms: float = 200.0      # follower: hold position when commands stop
     hand: HandConfig = field(default_factory=HandConfig)
     wall: WallConfig = field(default_factory=WallConfig)
+    fault: FaultConfig = field(default_factory=FaultConfig)
 
 
 @dataclass
@@ -229,6 +241,8 @@ class TaskConfig:
                 bad(f"[{role}] follow", "must be leader or command")
             if arm.hand.script not in ("sine", "press", "none"):
                 bad(f"[{role}.hand] script", "must be sine, press or none")
+            if arm.fault.kind not in FAULT_KINDS:
+                bad(f"[{role}.fault] kind", f"must be one of {', '.join(FAULT_KINDS)}")
             if arm.loop_hz < 100 or arm.publish_hz <= 0:
                 bad(f"[{role}] loop_hz", "the CAN loop needs ≥ 100 Hz and publish_hz > 0")
         h = self.haptics

@@ -129,7 +129,8 @@ class Supervision:
         for name in self.required:
             h = self.health[name]
             if not h.alive:
-                out.append(f"{name}: not running")
+                last_error = f" (last error: {h.message})" if h.state == "error" and h.message else ""
+                out.append(f"{name}: not running{last_error}")
             elif h.last_heartbeat is None or now - h.last_heartbeat > timeout:
                 out.append(f"{name}: heartbeat late (hung?)")
             elif h.state == "error":

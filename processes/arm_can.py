@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from hw_core import topics
-from hw_core.arm.device import open_arm
+from hw_core.arm.device import FaultDrill, open_arm
 from hw_core.arm.follower import FollowerControl, FollowerGains
 from hw_core.arm.leader import LeaderControl, LeaderLimits
 from hw_core.can.bus import BusOpenError
@@ -59,10 +59,12 @@ def main(argv=None) -> int:
         torque_sub = rt.transport.subscriber(topics.LEADER_TORQUE_CMD)
         command_sub = rt.transport.subscriber(topics.LEADER_STATE if arm.follow == "leader" else topics.FOLLOWER_CMD)
         try:
-            with open_arm(role, arm, cfg.robot.mount) as (motors, _plant):
+            with open_arm(role, arm, cfg.robot.mount) as device:
+                motors = device.motors
                 motors.enable()
                 q, dq, tau = motors.state_arrays()
                 now = mono_s()
+                drill = FaultDrill(arm.fault, device.emulator, now)
                 if role == "leader":
                     control = leader_control(cfg, model)
                     control.start(now)
@@ -75,6 +77,7 @@ def main(argv=None) -> int:
                 wire = np.zeros(8)
                 for cycle in rt.loop(arm.loop_hz):
                     now = mono_s()
+                    drill.poll(now)
                     status = status_sub.latest()
                     if role == "leader":
                         if status is not None:

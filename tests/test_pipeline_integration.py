@@ -15,8 +15,7 @@ from hw_core.data.recover import recover
 from hw_core.transport import Transport, TransportConfig
 from hw_core.topics import FIXED_TOPICS, Topic, QoS
 from tests.helpers import free_port, wait_for, write_replay_episode
-
-REPO = Path(__file__).resolve().parents[1]
+from tests.rig import StatusWatch, child_pid, start_rig, stop
 pytestmark = pytest.mark.timeout(180)
 
 
@@ -47,51 +46,6 @@ episode = "{episode}"
 out = "{tmp_path / 'unused'}"
 """)
     return {"config": cfg, "out": tmp_path / "out", "rig": rig_name, "hub": f"tcp/127.0.0.1:{port}"}
-
-
-def start_rig(rig, duration=None):
-    argv = [sys.executable, "-m", "tools.cli", "run", str(rig["config"]), "--out", str(rig["out"])]
-    if duration:
-        argv += ["--duration", str(duration)]
-    return subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-def child_pid(rig, name):
-    out = subprocess.run(["pgrep", "-f", f"processes.{name} --config {rig['out']}"],
-                         capture_output=True, text=True).stdout.split()
-    return int(out[0]) if out else None
-
-
-def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-    return proc.stdout.read()
-
-
-class StatusWatch:
-    """A test-side peer on the rig, reading supervisor/status."""
-
-    def __init__(self, rig):
-        self.transport = Transport(TransportConfig(rig=rig["rig"], hub=rig["hub"]), "test")
-        self.sub = self.transport.subscriber(topics.SUPERVISOR_STATUS, keep_all=False)
-        self.last = None
-
-    def mode(self):
-        msg = self.sub.latest()
-        if msg is not None:
-            self.last = msg
-        return self.last.mode if self.last else None
-
-    def wait_mode(self, modes, timeout_s):
-        return wait_for(lambda: self.mode() in modes, timeout_s)
-
-    def close(self):
-        self.transport.close()
 
 
 def episodes(out: Path):

@@ -9,10 +9,12 @@ joint-space contact wall).
 from __future__ import annotations
 
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Iterator
 
 from hw_core.can.bus import ArmConfig, BusConfig, MotorBus
-from hw_core.config import ArmSection
+from hw_core.can.protocol import MotorState
+from hw_core.config import ArmSection, FaultConfig
 from hw_core.robot.plant import (
     ContactWall, OperatorHand, PinocchioArmPlant, PressScript, SineScript, load_plant_data,
 )
@@ -36,7 +38,7 @@ def operator_hand(arm: ArmSection) -> OperatorHand | None:
         home = load_plant_data()["operator_hand"]["home"]
         return OperatorHand(PressScript(home, hand.press_joint, hand.press_offset_rad,
                                         ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s,
-                                        start_s=1.0))
+                                        start_s=hand.press_start_s))
     return OperatorHand(SineScript.default())
 
 
@@ -51,22 +53,55 @@ def emulated_plant(role: str, arm: ArmSection, mount: str) -> PinocchioArmPlant:
     return PinocchioArmPlant(mount=mount, q0=home, external=external)
 
 
+@dataclass
+class Arm:
+    motors: MotorBus
+    emulator: object | None = None     # ArmEmulator of an emulated arm
+    plant: PinocchioArmPlant | None = None
+
+
+class FaultDrill:
+    """Injects the configured fault into an emulated arm once its time has come."""
+
+    CODES = {"over_temperature": MotorState.MOS_OVER_TEMPERATURE,
+             "over_current": MotorState.OVER_CURRENT}
+
+    def __init__(self, fault: FaultConfig, emulator, start_s: float):
+        self.fault, self.emulator, self.due = fault, emulator, start_s + fault.after_s
+        self.done = fault.kind == "none" or emulator is None
+
+    def poll(self, now: float) -> None:
+        if self.done or now < self.due:
+            return
+        self.done = True
+        motor = self.emulator.motor(self.fault.motor)
+        with self.emulator.lock:
+            if self.fault.kind in self.CODES:
+                motor.inject_fault(self.CODES[self.fault.kind])
+            elif self.fault.kind == "silence":
+                motor.silent = True
+            elif self.fault.kind == "corrupt":
+                motor.corrupt = True
+
+
 @contextmanager
-def open_arm(role: str, arm: ArmSection, mount: str) -> Iterator[tuple[MotorBus, object]]:
-    """(motor bus, plant or None). The bus disables every motor when the block ends."""
+def open_arm(role: str, arm: ArmSection, mount: str) -> Iterator[Arm]:
+    """The arm's motor bus (and, emulated, its emulator and plant). Every motor is disabled
+    when the block ends."""
     if arm.device == "real":
         with MotorBus(bus_config(arm), arm_config(arm)) as motors:
-            yield motors, None
+            yield Arm(motors)
         return
     from hw_core.can.emulator import ArmEmulator
     from hw_core.can.emulator_server import InProcessArmBus
 
     plant = emulated_plant(role, arm, mount)
     # Motor law at 1 kHz: the plant's own substep, stable for OpenArm's gains.
-    emulated = InProcessArmBus(ArmEmulator(plant, substep_s=0.001))
+    emulator = ArmEmulator(plant, substep_s=0.001)
+    emulated = InProcessArmBus(emulator)
     try:
         with MotorBus(BusConfig(interface="virtual", channel="in-process-arm"), arm_config(arm),
                       bus=emulated) as motors:
-            yield motors, plant
+            yield Arm(motors, emulator, plant)
     finally:
         emulated.shutdown()

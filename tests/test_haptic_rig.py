@@ -1,0 +1,140 @@
+"""The haptic loop as real processes: emulated leader, haptics, inference, supervisor, logger."""
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from hw_core.data.episode_reader import read_episode
+from hw_core.robot.model import RobotModel
+from tests.helpers import wait_for
+from tests.rig import StatusWatch, child_pid, make_rig, start_rig, stop
+
+pytestmark = pytest.mark.timeout(240)
+
+WALL_Q4 = 1.35
+PRESS = """
+[rig]
+processes = ["leader", "haptics", "inference", "logger"]
+[safety]
+startup_grace_s = 30.0
+[feedback]
+enabled = {feedback}
+[leader]
+device = "emulated"
+[leader.hand]
+script = "press"
+press_joint = "joint4"
+press_offset_rad = 0.4
+press_start_s = {start}
+press_ramp_s = 1.0
+press_hold_s = 3.0
+[inference]
+predictor = "virtual_wall"
+[inference.virtual_wall]
+joint = "joint4"
+position_rad = 1.35
+stiffness_nm_per_rad = 20.0
+"""
+
+
+def leader_states(out):
+    (path,) = sorted(out.glob("*.mcap"))
+    return [body for _, body in read_episode(path).messages("/leader/state")]
+
+
+def run_press(tmp_path, feedback: bool, name: str):
+    rig = make_rig(tmp_path, PRESS.format(feedback=str(feedback).lower(), start=8.0), name)
+    proc = start_rig(rig, duration=16)
+    output = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 0, output
+    q4 = np.array([s["q"][3] for s in leader_states(rig["out"])])
+    return float(np.max(q4) - WALL_Q4), output
+
+
+def test_feedback_reduces_penetration_into_the_contact(tmp_path):
+    without, out_off = run_press(tmp_path, False, "off")
+    with_feedback, out_on = run_press(tmp_path, True, "on")
+    assert without > 0.15, out_off                    # the hand really presses into the wall
+    assert with_feedback < 0.7 * without, (with_feedback, without, out_on)
+
+
+def test_sigkill_haptics_leaves_gravity_compensation_only(tmp_path):
+    rig = make_rig(tmp_path, PRESS.format(feedback="true", start=1.0).replace(
+        "press_hold_s = 3.0", "press_hold_s = 60.0"), "kill")
+    proc = start_rig(rig)
+    model = RobotModel.load("body")
+    try:
+        watch = StatusWatch(rig)
+        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        time.sleep(4.0)                                # the hand is pressing, feedback is on
+        os.kill(child_pid(rig, "haptics"), signal.SIGKILL)
+        killed_ns = time.time_ns()
+        time.sleep(2.0)
+        watch.close()
+    finally:
+        output = stop(proc)
+    states = leader_states(rig["out"])
+    staleness_ns = 50e6
+    extra = [(s["header"]["stamp_ns"], np.abs(np.array(s["tau_cmd"]) - model.gravity(np.array(s["q"]))).max())
+             for s in states]
+    before = [e for t, e in extra if killed_ns - 1e9 < t < killed_ns]
+    after = [e for t, e in extra if killed_ns + staleness_ns + 5e6 < t < killed_ns + 1.5e9]
+    assert before and max(before) > 0.5, output       # feedback was being felt
+    assert after and max(after) < 0.05, output        # gravity compensation only
+
+
+def test_motor_fault_disables_the_arm_and_names_the_motor(tmp_path):
+    rig = make_rig(tmp_path, """
+[rig]
+processes = ["leader", "logger"]
+[leader]
+device = "emulated"
+[leader.fault]
+kind = "over_temperature"
+motor = "joint3"
+after_s = 3.0
+""", "fault")
+    proc = start_rig(rig)
+    try:
+        watch = StatusWatch(rig)
+        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"SAFE"}, 15)
+        reason = watch.last.reason
+        watch.close()
+    finally:
+        output = stop(proc)
+    assert "joint3 (DM4340, id 0x03)" in reason and "over-temperature (0xB)" in reason, reason
+    log = (rig["out"] / "logs" / "leader.log").read_text()
+    assert "motors disabled" in log
+
+
+def test_phase1_teleop_records_play_data(tmp_path):
+    rig = make_rig(tmp_path, """
+[rig]
+processes = ["camera", "leader", "follower", "logger"]
+[camera]
+width = 64
+height = 64
+[follower.wall]
+enabled = true
+joint = "joint4"
+position_rad = 1.25
+""", "teleop")
+    proc = start_rig(rig, duration=14)
+    output = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 0, output
+    (path,) = sorted(rig["out"].glob("*.mcap"))
+    ep = read_episode(path)
+    for topic in ("/camera/head/image", "/leader/state", "/follower/state"):
+        assert ep.topics()[topic].count > 20, (topic, output)
+    leader = np.array([b["q"] for _, b in ep.messages("/leader/state")])
+    follower = [b for _, b in ep.messages("/follower/state")]
+    q = np.array([b["q"] for b in follower])
+    tau = np.array([b["tau"] for b in follower])
+    assert np.ptp(leader[:, 3]) > 0.2                  # the operator's hand moves the leader
+    assert np.ptp(q[:, 3]) > 0.1                       # the follower copies it
+    assert q[:, 3].max() < 1.25 + 0.15                 # … and is stopped by the wall
+    assert tau[:, 3].max() > 3.0                       # pushing into it shows in the torque
