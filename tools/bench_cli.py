@@ -12,6 +12,21 @@ def cmd_pipeline(args) -> int:
     return 0
 
 
+def cmd_haptics(args) -> int:
+    from hw_core.bench.haptics import run_haptics_bench
+
+    print_report("haptics", run_haptics_bench(args.duration), args.json)
+    return 0
+
+
+def cmd_robot(args) -> int:
+    from hw_core.robot.bench import bench_gravity
+
+    figures = bench_gravity(args.n)
+    print_report("robot", [(k, v, "µs" if k.endswith("_us") else "") for k, v in figures.items()], args.json)
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks: timing figures measured on this machine")
     bench = p.add_subparsers(dest="bench", required=True, metavar="BENCH")
@@ -20,3 +35,11 @@ def register(sub) -> None:
     pipe.add_argument("--task", default="demo")
     pipe.add_argument("--json", action="store_true", help="print one JSON object")
     pipe.set_defaults(func=cmd_pipeline)
+    hap = bench.add_parser("haptics", help="CAN loop rate/jitter, prediction→wire latency, smoothness per filter")
+    hap.add_argument("--duration", type=float, default=10.0, metavar="S", help="per filter")
+    hap.add_argument("--json", action="store_true", help="print one JSON object")
+    hap.set_defaults(func=cmd_haptics)
+    rob = bench.add_parser("robot", help="Pinocchio g(q), forward dynamics and plant step costs")
+    rob.add_argument("-n", type=int, default=2000)
+    rob.add_argument("--json", action="store_true", help="print one JSON object")
+    rob.set_defaults(func=cmd_robot)

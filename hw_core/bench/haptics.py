@@ -1,0 +1,135 @@
+"""`hapticworld bench haptics`: the haptic stage on the emulated leader, as processes.
+
+The rig runs the real `leader` (arm_can, emulated arm, CAN loop at its configured rate,
+publishing every cycle for the bench) and `haptics` processes under the supervisor; this
+bench stands in for inference and publishes a Prediction each world step whose τ̂ on joint4
+toggles by ±`step_nm` every 0.5 s. From leader/state (one per CAN cycle) it measures:
+- CAN loop rate and jitter (cycle-to-cycle stamp intervals);
+- latency: from a Prediction's publish stamp to the first CAN cycle whose wire torque moved
+  by more than 20 % of the expected change (prediction → haptics → arm_can → frame);
+- smoothness: the largest change of the feedback torque between two CAN cycles, next to the
+  raw step of the 10 Hz targets — for the Kalman and the low-pass filter.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hw_core import topics
+from hw_core.bench.pipeline import _free_port
+from hw_core.clock import mono_s
+from hw_core.config import load_task
+from hw_core.paths import REPO_ROOT
+from hw_core.robot.model import RobotModel
+from hw_core.supervision import percentile
+from hw_core.transport import Transport
+from schemas import Prediction
+
+JOINT = 3  # joint4
+
+
+def _run_filter(filter_kind: str, duration_s: float, step_nm: float) -> dict:
+    port = _free_port()
+    overrides = {
+        "transport.hub": f"tcp/127.0.0.1:{port}", "transport.rig": f"benchh{port}",
+        "rig.processes": ["leader", "haptics"], "haptics.filter": filter_kind,
+        "leader.publish_hz": 500.0, "leader.hand.script": "sine",
+    }
+    cfg = load_task("demo", overrides)
+    model = RobotModel.load(cfg.robot.mount)
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = [sys.executable, "-m", "tools.cli", "run", "demo", "--duration", str(duration_s + 8),
+                "--out", str(Path(tmp) / "run")]
+        for k, v in overrides.items():
+            value = "[" + ",".join(f'"{x}"' for x in v) + "]" if isinstance(v, list) else v
+            argv += ["--set", f"{k}={value}"]
+        rig = subprocess.Popen(argv, cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        transport = Transport(cfg.transport, "bench")
+        try:
+            states = transport.subscriber(topics.LEADER_STATE, keep_all=True)
+            status = transport.subscriber(topics.SUPERVISOR_STATUS)
+            pub = transport.publisher(topics.WORLD_PREDICTION)
+            deadline = mono_s() + 60
+            while mono_s() < deadline:  # wait for the rig to be up
+                s = status.latest()
+                if s is not None and s.mode == "RUN" and states.drain():
+                    break
+                time.sleep(0.05)
+            else:
+                raise RuntimeError("the leader/haptics rig did not reach RUN within 60 s")
+            time.sleep(1.0)
+            collected, toggles = [], []   # leader states; (stamp_ns, sign) of each toggle
+            q = np.zeros(8)
+            k, sign = 0, 1.0
+            start = mono_s()
+            next_step = start
+            while mono_s() - start < duration_s:
+                for s in states.drain():
+                    collected.append(s)
+                    q = np.array(s.q)
+                now = mono_s()
+                if now >= next_step:
+                    if k % 5 == 0:
+                        sign = -sign
+                    tau_hat = model.gravity(q)
+                    tau_hat[JOINT] += sign * step_nm
+                    msg = pub.put(Prediction(step=k, frame_format="jpeg", width=1, height=1,
+                                             frame=b"\xff", tau_hat=tau_hat, action=q,
+                                             latency_ms=0.0, predictor="bench", model_id="bench"))
+                    if k % 5 == 0:
+                        toggles.append((msg.header.stamp_ns, sign))
+                    k += 1
+                    next_step += 0.1
+                time.sleep(0.0005)
+            collected += states.drain()
+        finally:
+            transport.close()
+            rig.terminate()
+            try:
+                rig.wait(30)
+            except subprocess.TimeoutExpired:
+                rig.kill()
+    stamps = np.array([s.header.stamp_ns for s in collected], dtype=np.int64)
+    feedback = np.array([np.array(s.tau_cmd) - model.gravity(np.array(s.q)) for s in collected])[:, JOINT]
+    intervals_ms = np.diff(stamps) / 1e6
+    latencies = []
+    for t_ns, new_sign in toggles[1:]:
+        after = np.nonzero(stamps > t_ns)[0]
+        if not len(after):
+            continue
+        base = feedback[after[0] - 1] if after[0] > 0 else 0.0
+        # Rendered feedback is −(τ̂ − g): a +step in τ̂ pushes the wire torque down.
+        moved = np.nonzero(-new_sign * (feedback[after] - base) > 0.2 * step_nm)[0]
+        if len(moved):
+            latencies.append((stamps[after[moved[0]]] - t_ns) / 1e6)
+    return {
+        "loop_hz": 1000.0 / float(np.median(intervals_ms)) if len(intervals_ms) else 0.0,
+        "jitter_p50_ms": percentile(list(np.abs(intervals_ms - np.median(intervals_ms))), 50),
+        "jitter_p99_ms": percentile(list(np.abs(intervals_ms - np.median(intervals_ms))), 99),
+        "latency_p50_ms": percentile(latencies, 50),
+        "latency_p99_ms": percentile(latencies, 99),
+        "largest_step_nm": float(np.max(np.abs(np.diff(feedback)))) if len(feedback) > 1 else 0.0,
+        "cycles": len(collected),
+    }
+
+
+def run_haptics_bench(duration_s: float = 10.0, step_nm: float = 2.0) -> list[tuple]:
+    rows = []
+    for kind in ("kalman", "lowpass"):
+        r = _run_filter(kind, duration_s, step_nm)
+        rows += [
+            (f"{kind}_can_loop_hz", r["loop_hz"], "Hz (median cycle interval)"),
+            (f"{kind}_can_jitter_p50_ms", r["jitter_p50_ms"], "ms"),
+            (f"{kind}_can_jitter_p99_ms", r["jitter_p99_ms"], "ms"),
+            (f"{kind}_prediction_to_wire_p50_ms", r["latency_p50_ms"], "ms (first CAN cycle showing 20 % of the change)"),
+            (f"{kind}_prediction_to_wire_p99_ms", r["latency_p99_ms"], "ms"),
+            (f"{kind}_largest_step_per_cycle_nm", r["largest_step_nm"], f"N·m (raw 10 Hz target step: {2 * step_nm:g} N·m)"),
+            (f"{kind}_cycles", r["cycles"], ""),
+        ]
+    return rows
