@@ -6,7 +6,7 @@ import pytest
 
 from hw_core import topics
 from hw_core.transport import Transport, TransportConfig
-from schemas import JointCommand, Tick
+from schemas import EpisodeEvent, JointCommand, Tick
 from tests.helpers import free_port, wait_for
 
 
@@ -36,14 +36,14 @@ def test_typed_round_trip_fills_the_header(pair):
 
 def test_lossless_subscriber_sees_every_message(pair):
     hub, peer = pair
-    sub = hub.subscriber(topics.WORLD_TICK, keep_all=True)
-    pub = peer.publisher(topics.WORLD_TICK)
-    assert _wait_route(pub, sub, Tick(step=0, deadline_ns=0, period_ns=1))
+    sub = hub.subscriber(topics.EPISODE_EVENT, keep_all=True)   # a LOSSLESS topic (BLOCK)
+    pub = peer.publisher(topics.EPISODE_EVENT)
+    assert _wait_route(pub, sub, EpisodeEvent(kind="start", episode="0", note=""))
     for k in range(1, 501):
-        pub.put(Tick(step=k, deadline_ns=0, period_ns=1))
-    steps = []
-    wait_for(lambda: steps.extend(m.step for m in sub.drain()) or (steps and steps[-1] == 500), 5.0)
-    assert steps[-500:] == list(range(1, 501))
+        pub.put(EpisodeEvent(kind="start", episode=str(k), note=""))
+    seen = []
+    wait_for(lambda: seen.extend(int(m.episode) for m in sub.drain()) or (seen and seen[-1] == 500), 10.0)
+    assert [k for k in seen if k > 0] == list(range(1, 501))
 
 
 def test_latest_subscriber_keeps_only_the_newest(pair):
