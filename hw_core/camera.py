@@ -21,6 +21,8 @@ class TestPattern:
     """A moving pattern that makes frame drops and freezes visible: a sweeping bar, an
     orbiting disc and the frame number."""
 
+    __test__ = False  # not a pytest test class, despite its name
+
     def __init__(self, width: int, height: int):
         self.width, self.height = width, height
         y, x = np.mgrid[0:height, 0:width]

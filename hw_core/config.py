@@ -176,7 +176,8 @@ class InferenceConfig:
 
 @dataclass
 class LoggerConfig:
-    out: str = "runs"                      # episodes go to <out>/<task>_<time>/
+    out: str = "runs"                      # run directories go to <out>/<task>_<time>/
+    episodes_dir: str = ""                 # "" = episodes in the run directory
     autostart: bool = True                 # start an episode at launch
     flush_interval_s: float = 0.5
 

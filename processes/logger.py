@@ -39,8 +39,8 @@ def episode_metadata(cfg, episode_id: str) -> dict[str, str]:
 
 
 def main(argv=None) -> int:
-    cfg, _ = process_args("logger", argv)
-    out_dir = cfg.resolve(cfg.logger.out)
+    cfg, args = process_args("logger", argv)
+    out_dir = cfg.resolve(cfg.logger.episodes_dir) if cfg.logger.episodes_dir else args.run_dir
     with ProcessRuntime("logger", cfg) as rt:
         inbox = rt.transport.raw_subscriber("**")
         writer: EpisodeWriter | None = None

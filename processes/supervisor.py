@@ -26,7 +26,6 @@ CYCLE_HZ = 200.0
 
 
 def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
-    run_dir.mkdir(parents=True, exist_ok=True)
     resolved = run_dir / "config.json"
     save_resolved(cfg, resolved)
     names = list(cfg.rig.processes)

@@ -15,7 +15,7 @@ from hw_core.data.recover import recover
 from hw_core.transport import Transport, TransportConfig
 from hw_core.topics import FIXED_TOPICS, Topic, QoS
 from tests.helpers import free_port, wait_for, write_replay_episode
-from tests.rig import StatusWatch, child_pid, start_rig, stop
+from tests.rig import REPO, StatusWatch, child_pid, start_rig, stop
 pytestmark = pytest.mark.timeout(180)
 
 
@@ -162,3 +162,69 @@ def test_random_bytes_on_every_topic_crash_nothing_and_are_counted(rig):
     finally:
         output = stop(proc)
     assert proc.returncode == 0, output
+
+
+def test_estop_latches_and_ctrl_c_leaves_no_orphan(rig):
+    proc = start_rig(rig)
+    try:
+        watch = StatusWatch(rig)
+        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        cli = [sys.executable, "-m", "tools.cli", "estop", "--task", str(rig["config"])]
+        assert subprocess.run(cli, cwd=REPO, capture_output=True, timeout=30).returncode == 0
+        assert watch.wait_mode({"ESTOP"}, 5)
+        time.sleep(1.0)
+        assert watch.mode() == "ESTOP"                     # latched
+        subprocess.run(cli + ["--release"], cwd=REPO, capture_output=True, timeout=30)
+        assert watch.wait_mode({"RUN"}, 5)
+        pids = [child_pid(rig, n) for n in ("camera", "inference", "logger")]
+        assert all(pids)
+        watch.close()
+    finally:
+        output = stop(proc)                                # SIGINT, as Ctrl-C
+    assert proc.returncode == 0, output
+    for pid in pids:
+        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower()
+
+
+def test_full_disk_and_missing_camera_are_safe_with_the_reason(tmp_path, rig):
+    disk = tmp_path / "small_disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)],
+                             capture_output=True).returncode == 0
+    if not mounted:
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    try:
+        text = rig["config"].read_text()
+        text = text.replace("[camera]\n", '[camera]\nsource = "/nonexistent/video.mp4"\n')
+        text = text.replace("[logger]\n", f'[logger]\nepisodes_dir = "{disk}"\n')
+        rig["config"].write_text(text)
+        proc = start_rig(rig)
+        try:
+            watch = StatusWatch(rig)
+            reasons = set()
+
+            def seen_both():
+                if watch.mode() is not None:
+                    reasons.add(watch.last.reason)
+                joined = " ".join(reasons)
+                return "No space left on device" in joined and "no such file" in joined
+
+            assert wait_for(seen_both, 60), reasons
+            assert watch.mode() == "SAFE"
+            watch.close()
+        finally:
+            stop(proc)
+        (episode,) = sorted(disk.glob("*.mcap"))
+        ep = read_episode(episode)                     # what was written is still readable
+        assert ep.message_count > 0
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+def test_unwritable_run_directory_is_one_clear_error(tmp_path, rig):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    out = subprocess.run([sys.executable, "-m", "tools.cli", "run", str(rig["config"]), "--out",
+                          str(blocker / "run")], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "cannot create the run directory" in out.stdout and "a_file" in out.stdout

@@ -10,6 +10,7 @@ import sys
 
 SUBCOMMAND_MODULES = [
     "tools.run_cli",
+    "tools.operator_cli",
     "tools.can_cli",
     "tools.robot_cli",
     "tools.mcap_cli",

@@ -36,9 +36,12 @@ def cmd_run(args) -> int:
         return 2
     run_dir = Path(args.out) if args.out else Path(cfg.logger.out) / f"{cfg.task.name}_{stamp}"
     run_dir = run_dir.resolve()
-    # Episodes go under the run directory (--out DIR puts them in DIR).
-    cfg.logger.out = str(run_dir)
-    print(f"episodes and logs: {run_dir}")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"error: cannot create the run directory {run_dir}: {exc.strerror} (choose another --out)")
+        return 2
+    print(f"run directory (config, logs, episodes): {run_dir}")
     return supervisor.run(cfg, run_dir, duration_s=args.duration)
 
 
