@@ -55,8 +55,11 @@ def main(argv=None) -> int:
                 out_dir.mkdir(parents=True, exist_ok=True)
                 w = EpisodeWriter(path, episode_metadata(cfg, episode_id),
                                   flush_interval_s=cfg.logger.flush_interval_s)
-            except (OSError, EpisodeWriteError) as exc:
-                rt.set_health("error", f"cannot write episodes to {out_dir}: {exc}")
+            except EpisodeWriteError as exc:
+                rt.set_health("error", f"cannot write episodes: {exc.short}")
+                return None
+            except OSError as exc:
+                rt.set_health("error", f"cannot write episodes to {out_dir}: {exc.strerror}")
                 return None
             rt.log.info("episode %s → %s", episode_id, path)
             return w
@@ -67,7 +70,7 @@ def main(argv=None) -> int:
             try:
                 w.close()
             except EpisodeWriteError as exc:
-                rt.set_health("error", str(exc))
+                rt.set_health("error", exc.short)
 
         if cfg.logger.autostart:
             writer = open_episode()
@@ -84,7 +87,7 @@ def main(argv=None) -> int:
                     for record in log_records(f"/{name}", msg):
                         writer.write(record, log_time_ns=now, publish_time_ns=msg.header.stamp_ns)
                 except EpisodeWriteError as exc:
-                    rt.set_health("error", str(exc))
+                    rt.set_health("error", exc.short)
                     writer = None
                     continue
                 if isinstance(msg, EpisodeEvent) and msg.kind == "stop":
@@ -94,7 +97,7 @@ def main(argv=None) -> int:
                 try:
                     writer.maybe_flush()
                 except EpisodeWriteError as exc:
-                    rt.set_health("error", str(exc))
+                    rt.set_health("error", exc.short)
                     writer = None
         close_episode(writer)
     return 0

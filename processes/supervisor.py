@@ -91,7 +91,7 @@ def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
                 next_status = now + status_period
                 mode, reason = sup.mode(now)
                 status = SystemStatus(
-                    mode=mode, reason=reason[:256], step=step, tick_rate_hz=tick_rate.rate_hz,
+                    mode=mode, reason=reason[:1024], step=step, tick_rate_hz=tick_rate.rate_hz,
                     deadline_misses=sup.deadline_misses, consecutive_misses=sup.consecutive_misses,
                     latency_p50_ms=sup.latency_p50_ms, latency_p99_ms=sup.latency_p99_ms,
                     feedback_enabled=feedback_enabled, process_names=names,

@@ -98,7 +98,7 @@ class SystemStatus(Message):
     """The supervisor's view: mode, deadline bookkeeping and process health."""
 
     mode: Annotated[str, Str(16, MODES)]
-    reason: Annotated[str, Str(256)]
+    reason: Annotated[str, Str(1024)]
     step: Annotated[int, Int(0, MAX_U63)]
     tick_rate_hz: Annotated[float, Float(0.0, 1e6)]
     deadline_misses: Annotated[int, Int(0, MAX_U63)]
@@ -147,3 +147,26 @@ class Heartbeat(Message):
     overruns: Annotated[int, Int(0, MAX_U63)]
     dropped_messages: Annotated[int, Int(0, MAX_U63)]
     uptime_s: Annotated[float, Float(0.0, 1e9)]
+
+
+@message("hw.ObjectState", 1)
+class ObjectState(Message):
+    """The simulated world's objects (hw_core/sim), once per world step: each object's pose in
+    the world frame as 7 numbers (x, y, z [m], qw, qx, qy, qz), flat, in the order of `names`;
+    named task values (e.g. marks_left, tilt_deg, target_moved_m) in the order of
+    `value_names`; whether the robot touched a task object during the step; the task's
+    state-based success check."""
+
+    task: Annotated[str, Str(32)]
+    names: Annotated[tuple[str, ...], ListOf(NAME, max_len=64)]
+    poses: Annotated[tuple[float, ...], ListOf(Float(-1e3, 1e3), max_len=7 * 64)]
+    value_names: Annotated[tuple[str, ...], ListOf(NAME, max_len=32)]
+    values: Annotated[tuple[float, ...], ListOf(Float(-1e9, 1e9), max_len=32)]
+    contact: Annotated[bool, Bool()]
+    success: Annotated[bool, Bool()]
+
+    def validate(self):
+        if len(self.poses) != 7 * len(self.names):
+            raise SchemaError(f"poses: expected 7 per name ({7 * len(self.names)}), got {len(self.poses)}")
+        if len(self.values) != len(self.value_names):
+            raise SchemaError("values: value_names and values must have equal lengths")

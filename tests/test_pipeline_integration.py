@@ -189,7 +189,7 @@ def test_estop_latches_and_ctrl_c_leaves_no_orphan(rig):
 def test_full_disk_and_missing_camera_are_safe_with_the_reason(tmp_path, rig):
     disk = tmp_path / "small_disk"
     disk.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)],
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=96k", "tmpfs", str(disk)],
                              capture_output=True).returncode == 0
     if not mounted:
         pytest.skip("cannot mount a tmpfs here (needs root)")
@@ -210,7 +210,7 @@ def test_full_disk_and_missing_camera_are_safe_with_the_reason(tmp_path, rig):
                 return "No space left on device" in joined and "no such file" in joined
 
             assert wait_for(seen_both, 60), reasons
-            assert watch.mode() == "SAFE"
+            assert watch.wait_mode({"SAFE"}, 40)            # once the start-up grace is over
             watch.close()
         finally:
             stop(proc)

@@ -43,6 +43,7 @@ class EpisodeWriteError(Exception):
         if error is not None:
             code = errno_codes.errorcode.get(error.errno, "") if error.errno else ""
             detail = f": {error.strerror or error}" + (f" [{code}]" if code else "")
+        self.short = f"{reason}{detail} ({self.path.name} in {self.path.parent})"
         super().__init__(f"episode {self.path}: {reason}{detail}")
 
 
