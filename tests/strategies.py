@@ -44,4 +44,13 @@ def messages(cls):
                "process_names": st.lists(st.text(max_size=20), min_size=n, max_size=n),
                "process_alive": st.lists(st.booleans(), min_size=n, max_size=n),
                "process_restarts": st.lists(st.integers(0, 10**9), min_size=n, max_size=n)}))
+    if cls.__name__ == "ObjectState":  # 7 pose numbers per name, one value per value name
+        pose = st.floats(-1e3, 1e3, allow_nan=False)
+        return st.tuples(st.integers(0, 4), st.integers(0, 4)).flatmap(lambda nm: st.builds(
+            cls, header=headers,
+            **{**fields,
+               "names": st.lists(st.text(max_size=20), min_size=nm[0], max_size=nm[0]),
+               "poses": st.lists(pose, min_size=7 * nm[0], max_size=7 * nm[0]),
+               "value_names": st.lists(st.text(max_size=20), min_size=nm[1], max_size=nm[1]),
+               "values": st.lists(st.floats(-1e9, 1e9, allow_nan=False), min_size=nm[1], max_size=nm[1])}))
     return st.builds(cls, header=headers, **fields)
