@@ -20,7 +20,7 @@ from hw_core.paths import REPO_ROOT, TASKS
 from hw_core.transport import TlsConfig, TransportConfig
 from schemas import N_JOINTS
 
-PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics")
+PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics", "viewer")
 DEVICES = ("emulated", "real")
 PREDICTORS = ("replay", "virtual_wall")
 FAULT_KINDS = ("none", "over_temperature", "over_current", "silence", "corrupt")
@@ -145,6 +145,17 @@ class HapticsConfig:
 
 
 @dataclass
+class ViewerConfig:
+    """The operator view (processes/viewer.py): a local web page, and optionally the same
+    channels live to Foxglove over the foxglove-sdk WebSocket server."""
+
+    host: str = "127.0.0.1"                # bind address; anything else is a LAN exposure
+    port: int = 8765
+    foxglove: bool = False
+    foxglove_port: int = 8766
+
+
+@dataclass
 class RobotConfig:
     mount: str = "body"                    # body (OpenArm's own mount) or table
 
@@ -196,6 +207,7 @@ class TaskConfig:
     follower: ArmSection = field(default_factory=ArmSection)
     haptics: HapticsConfig = field(default_factory=HapticsConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
+    viewer: ViewerConfig = field(default_factory=ViewerConfig)
     source_path: str = ""                  # where it was loaded from (not a TOML key)
 
     def validate(self, where: str) -> None:
