@@ -22,7 +22,8 @@ from schemas import N_JOINTS
 
 PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics", "viewer")
 DEVICES = ("emulated", "real")
-PREDICTORS = ("replay", "virtual_wall")
+PREDICTORS = ("replay", "virtual_wall", "physics")
+SIM_TASKS = ("wipe", "box_pivot", "kettlebell")
 FAULT_KINDS = ("none", "over_temperature", "over_current", "silence", "corrupt")
 
 
@@ -171,6 +172,15 @@ class VirtualWallConfig:
 
 
 @dataclass
+class PhysicsConfig:
+    """The MuJoCo world as the predictor (hw_core/sim): the reference for the learned model."""
+
+    task: str = "wipe"                     # wipe, box_pivot, kettlebell
+    seed: int = 0
+    image_size: int = 128
+
+
+@dataclass
 class ReplayConfig:
     episode: str = "data/episodes/replay_demo.mcap"
     camera_topic: str = "/camera/head/image"
@@ -183,6 +193,7 @@ class InferenceConfig:
     predictor: str = "replay"              # replay, virtual_wall
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     virtual_wall: VirtualWallConfig = field(default_factory=VirtualWallConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
 
 
 @dataclass
@@ -237,6 +248,8 @@ class TaskConfig:
         if self.inference.predictor not in PREDICTORS:
             bad("[inference] predictor", f"unknown predictor {self.inference.predictor!r} "
                                          f"(known: {', '.join(PREDICTORS)})")
+        if self.inference.physics.task not in SIM_TASKS:
+            bad("[inference.physics] task", f"{self.inference.physics.task!r}: one of {', '.join(SIM_TASKS)}")
         for name in ("wire_clamp_nm",):
             values = getattr(self.safety, name)
             if len(values) != N_JOINTS or any(not math.isfinite(v) or v < 0 for v in values):

@@ -27,6 +27,13 @@ def cmd_robot(args) -> int:
     return 0
 
 
+def cmd_sim(args) -> int:
+    from hw_core.sim.bench import bench_sim
+
+    print_report("sim", bench_sim(args.task, episodes=args.episodes), args.json)
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks: timing figures measured on this machine")
     bench = p.add_subparsers(dest="bench", required=True, metavar="BENCH")
@@ -43,3 +50,8 @@ def register(sub) -> None:
     rob.add_argument("-n", type=int, default=2000)
     rob.add_argument("--json", action="store_true", help="print one JSON object")
     rob.set_defaults(func=cmd_robot)
+    sim = bench.add_parser("sim", help="MuJoCo steps/s, rendered frames/s, time for 100 play episodes")
+    sim.add_argument("--task", default="wipe", choices=["wipe", "box_pivot", "kettlebell"])
+    sim.add_argument("--episodes", type=int, default=3, help="episodes actually generated (then extrapolated to 100)")
+    sim.add_argument("--json", action="store_true", help="print one JSON object")
+    sim.set_defaults(func=cmd_sim)

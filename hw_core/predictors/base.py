@@ -58,4 +58,10 @@ def make_predictor(cfg) -> Predictor:
         w = cfg.inference.virtual_wall
         return VirtualWallPredictor(w.joint, w.position_rad, w.stiffness_nm_per_rad, w.side,
                                     mount=cfg.robot.mount)
+    if name == "physics":
+        from hw_core.predictors.physics import PhysicsPredictor
+
+        p = cfg.inference.physics
+        return PhysicsPredictor(p.task, p.seed, image_size=p.image_size,
+                                jpeg_quality=cfg.camera.jpeg_quality)
     raise PredictorError(f"unknown predictor {name!r} (set [inference] predictor)")

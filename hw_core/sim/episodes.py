@@ -1,0 +1,126 @@
+"""Play-data episodes from the simulated world, in the MCAP format of a real phase-1 recording.
+
+One episode = `duration_s` of scripted play at 10 Hz, written with the project's EpisodeWriter.
+Step k (k = 0 .. n-1) is logged at t_k = start_ns + k * 100 ms (a synthetic clock: generation
+runs faster than real time), on these topics, one message each per step:
+
+    /camera/head/image      foxglove.CompressedImage  128 x 128 JPEG of the head camera at t_k
+    /camera/head_64/image   foxglove.CompressedImage  64 x 64 JPEG of the same view
+    /follower/state         hw.JointState  role follower: q, dq, tau (measured), tau_cmd, at t_k
+    /follower/cmd           hw.JointCommand  q: the command issued at t_k (reached by t_k+1)
+    /sim/object_state       hw.ObjectState  object poses, task values, contact, success at t_k
+
+The metadata record "hapticworld" holds task, episode, seed, software_version, started_ns,
+source = "sim" and the simulation settings (JSON).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hw_core.camera import encode_jpeg
+from hw_core.data.episode_writer import EpisodeWriter
+from hw_core.sim.follower import CONTROL_HZ, STEP_S, SimWorld, StepResult
+from hw_core.sim.play import PlayOperator
+from hw_core.sim.scene import PHYSICS_DT_S
+from hw_core.version import software_version
+from schemas import CompressedImage, Header, JointCommand, JointState
+from schemas.logform import log_records
+from schemas.messages import ObjectState
+
+IMAGE_TOPICS = {128: ("/camera/head/image", "head"), 64: ("/camera/head_64/image", "head_64")}
+STATE_TOPIC = "/follower/state"
+COMMAND_TOPIC = "/follower/cmd"
+OBJECT_TOPIC = "/sim/object_state"
+JPEG_QUALITY = 85  # as the camera process ([camera] jpeg_quality)
+DEFAULT_DURATION_S = 20.0
+STEP_NS = int(round(STEP_S * 1e9))
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """The seed of episode `index` of a run started with `seed` (independent streams)."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
+
+def episode_name(task: str, seed: int, index: int) -> str:
+    return f"{task}_s{seed}_e{index:04d}"
+
+
+@dataclass
+class EpisodeSummary:
+    path: Path
+    task: str
+    seed: int
+    steps: int
+    success: bool
+    contact_fraction: float
+    motions: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def object_state_message(state: dict, header: Header) -> ObjectState:
+    values = state.get("values", {})
+    return ObjectState(task=state["task"], names=list(state["names"]), poses=[float(v) for v in state["poses"]],
+                       value_names=list(values), values=[float(v) for v in values.values()],
+                       contact=bool(state["contact"]), success=bool(state["success"]), header=header)
+
+
+def step_records(k: int, t_ns: int, obs: StepResult, q_cmd: np.ndarray, jpeg_quality: int = JPEG_QUALITY):
+    """The MCAP records of one world step: (topic, LogRecord) pairs."""
+    out = []
+    for size, frame in sorted(obs.frames.items(), reverse=True):
+        topic, camera = IMAGE_TOPICS.get(size, (f"/camera/head_{size}/image", f"head_{size}"))
+        bgr = cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)
+        image = CompressedImage(camera=camera, format="jpeg", width=size, height=size, frame_index=k,
+                                data=encode_jpeg(bgr, size, size, jpeg_quality),
+                                header=Header(seq=k, source="camera", stamp_ns=t_ns))
+        out += log_records(topic, image)
+    state = JointState(role="follower", q=obs.q, dq=obs.dq, tau=obs.tau, tau_cmd=obs.tau_cmd,
+                       motor_state=[1] * 8, enabled=True,
+                       header=Header(seq=k, source="follower", stamp_ns=t_ns))
+    out += log_records(STATE_TOPIC, state)
+    out += log_records(COMMAND_TOPIC, JointCommand(q=q_cmd, header=Header(seq=k, source="sim_operator",
+                                                                          stamp_ns=t_ns)))
+    out += log_records(OBJECT_TOPIC, object_state_message(obs.object_state,
+                                                          Header(seq=k, source="sim", stamp_ns=t_ns)))
+    return out
+
+
+def generate_episode(world: SimWorld, seed: int, path: Path | str, *, duration_s: float = DEFAULT_DURATION_S,
+                     start_ns: int | None = None, episode: str = "", jpeg_quality: int = JPEG_QUALITY,
+                     operator_seed: int | None = None) -> EpisodeSummary:
+    """Play one episode in `world` from `seed` and write it to `path` (a new file).
+
+    start_ns: the synthetic clock's start (default: now, rounded to the ms)."""
+    began = time.perf_counter()
+    path = Path(path)
+    steps = max(1, int(round(duration_s / STEP_S)))
+    start_ns = (time.time_ns() // 1_000_000) * 1_000_000 if start_ns is None else int(start_ns)
+    obs = world.reset(seed)
+    operator = PlayOperator(world.task, world.ik, seed if operator_seed is None else operator_seed,
+                            lambda: world.task.targets(world.model, world.data))
+    operator.reset(obs.q)
+    settings = {"physics_hz": round(1.0 / PHYSICS_DT_S), "control_hz": CONTROL_HZ, "rate_hz": 1.0 / STEP_S,
+                "image_sizes": sorted(obs.frames, reverse=True), "gravity_feedforward": world.gravity_feedforward,
+                "command_interp": world.command_interp, "duration_s": steps * STEP_S, "jpeg_quality": jpeg_quality}
+    metadata = {"task": world.task.name, "episode": episode or path.stem, "seed": str(seed),
+                "software_version": software_version(), "started_ns": str(start_ns), "source": "sim",
+                "predictor": "", "model_id": "", "config": json.dumps({"sim": settings})}
+    contacts = 0
+    with EpisodeWriter(path, metadata) as writer:
+        for k in range(steps):
+            t_ns = start_ns + k * STEP_NS
+            q_cmd = operator.next_command()
+            for record in step_records(k, t_ns, obs, q_cmd, jpeg_quality):
+                writer.write(record, log_time_ns=t_ns, publish_time_ns=t_ns)
+            contacts += bool(obs.object_state["contact"])
+            obs = world.step(q_cmd)
+    return EpisodeSummary(path=path, task=world.task.name, seed=seed, steps=steps, success=world.success(),
+                          contact_fraction=contacts / steps, motions=list(operator.history),
+                          wall_s=time.perf_counter() - began)

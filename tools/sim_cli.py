@@ -1,0 +1,95 @@
+"""`hapticworld sim ...`: the simulated OpenArm world (MuJoCo).
+
+    hapticworld sim play --task wipe --episodes N --seed S --out DIR [--duration 20]
+
+generates N episodes of scripted task-free play (~20 s each at 10 Hz, faster than real time)
+as MCAP files in the format of a real phase-1 recording: DIR/<task>_s<S>_e<index>.mcap.
+The same task, seed and index give the same episode. A progress bar goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+USAGE_ERROR = 2
+TASK_NAMES = ("wipe", "box_pivot", "kettlebell")  # hw_core.sim.tasks.TASK_NAMES (not imported: fast --help)
+
+
+class ProgressBar:
+    """One line on stderr, rewritten in place on a terminal; a line per episode otherwise."""
+
+    def __init__(self, total: int, stream=None, width: int = 30):
+        self.total, self.width = total, width
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self.began = time.perf_counter()
+
+    def show(self, done: int, note: str = "") -> None:
+        elapsed = time.perf_counter() - self.began
+        eta = elapsed / done * (self.total - done) if done else 0.0
+        filled = int(self.width * done / max(1, self.total))
+        line = (f"[{'#' * filled}{'.' * (self.width - filled)}] {done}/{self.total} episodes "
+                f"{elapsed:6.1f} s, eta {eta:6.1f} s {note}")
+        if self.tty:
+            self.stream.write("\r" + line)
+            if done == self.total:
+                self.stream.write("\n")
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def play_command(args) -> int:
+    if args.episodes < 1:
+        print("hapticworld sim play: error: --episodes must be >= 1", file=sys.stderr)
+        return USAGE_ERROR
+    if not 0.1 <= args.duration <= 3600:
+        print("hapticworld sim play: error: --duration must be in [0.1, 3600] s", file=sys.stderr)
+        return USAGE_ERROR
+    from hw_core.sim.episodes import episode_name, episode_seed, generate_episode
+    from hw_core.sim.follower import SimWorld
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = [episode_name(args.task, args.seed, args.first_index + i) for i in range(args.episodes)]
+    taken = [n for n in names if (out / f"{n}.mcap").exists()]
+    if taken:
+        print(f"hapticworld sim play: error: {out / taken[0]}.mcap exists (episodes are never overwritten; "
+              f"choose another --out, --seed or --first-index)", file=sys.stderr)
+        return USAGE_ERROR
+    began = time.perf_counter()
+    bar = ProgressBar(args.episodes)
+    bar.show(0)
+    successes, contact = 0, 0.0
+    with SimWorld(args.task) as world:
+        for i, name in enumerate(names):
+            index = args.first_index + i
+            summary = generate_episode(world, episode_seed(args.seed, index), out / f"{name}.mcap",
+                                       duration_s=args.duration, episode=name)
+            successes += summary.success
+            contact += summary.contact_fraction
+            bar.show(i + 1, f"({name}: {summary.wall_s:.1f} s, {'success' if summary.success else 'no success'})")
+    wall = time.perf_counter() - began
+    simulated = args.episodes * args.duration
+    print(f"wrote {args.episodes} {args.task} episodes to {out}: {simulated:.0f} s of play in {wall:.1f} s "
+          f"({simulated / wall:.1f}x real time), contact {100 * contact / args.episodes:.0f} % of steps, "
+          f"{successes} ended in success")
+    return 0
+
+
+def register(subparsers) -> None:
+    sim = subparsers.add_parser("sim", help="the simulated OpenArm world (MuJoCo): play data")
+    sub = sim.add_subparsers(dest="sim_command", required=True, metavar="SIM_COMMAND")
+    play = sub.add_parser("play", help="generate scripted play episodes (MCAP)", description=__doc__,
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
+    play.add_argument("--task", choices=TASK_NAMES, required=True)
+    play.add_argument("--episodes", type=int, default=1, metavar="N")
+    play.add_argument("--seed", type=int, default=0, metavar="S")
+    play.add_argument("--out", required=True, metavar="DIR")
+    play.add_argument("--duration", type=float, default=20.0, metavar="SECONDS", help="per episode (default 20)")
+    play.add_argument("--first-index", type=int, default=0, metavar="I",
+                      help="index of the first episode (to extend a run)")
+    play.set_defaults(func=play_command)
