@@ -20,7 +20,7 @@ from hw_core.paths import REPO_ROOT, TASKS
 from hw_core.transport import TlsConfig, TransportConfig
 from schemas import N_JOINTS
 
-PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics", "viewer")
+PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics", "viewer", "sim_follower")
 DEVICES = ("emulated", "real")
 PREDICTORS = ("replay", "virtual_wall", "physics")
 SIM_TASKS = ("wipe", "box_pivot", "kettlebell")
@@ -85,6 +85,9 @@ class HandConfig:
     press_start_s: float = 1.0            # after the arm is enabled
     press_ramp_s: float = 1.0
     press_hold_s: float = 3.0
+    # script "pose": from home to target (8 joints each, rad) and back, timed by press_*.
+    home: list[float] = field(default_factory=list)    # [] = plant.json's home; also the start pose
+    target: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -119,7 +122,7 @@ class ArmSection:
     data_bitrate: int = 5_000_000
     loop_hz: float = 500.0
     publish_hz: float = 100.0
-    motor_command_timeout_ms: float = 100.0  # motors drop out of enable without commands (0xD)
+    motor_command_timeout_ms: float = 300.0  # motors drop out of enable without commands (0xD)
     ramp_s: float = 0.5
     velocity_limit_rad_s: list[float] = field(default_factory=lambda: [6.0] * 8)
     gravity_compensation: bool = True      # leader: its own g(q); follower: g(q) feed-forward
@@ -143,6 +146,8 @@ class HapticsConfig:
     lowpass_cutoff_hz: float = 6.0
     kalman_process_var: float = 50.0
     kalman_measurement_var: float = 0.2
+    # What is rendered: world/prediction's τ̂ (phase 2), or follower/state's measured τ (phase 1).
+    source: str = "prediction"
 
 
 @dataclass
@@ -190,10 +195,19 @@ class ReplayConfig:
 
 @dataclass
 class InferenceConfig:
+    remote: bool = False                   # inference runs on another machine (`hapticworld serve inference`)
     predictor: str = "replay"              # replay, virtual_wall
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     virtual_wall: VirtualWallConfig = field(default_factory=VirtualWallConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+
+
+@dataclass
+class SimConfig:
+    """The simulated follower (processes/sim_follower.py): which MuJoCo task scene, which seed."""
+
+    task: str = "wipe"                     # wipe, box_pivot, kettlebell
+    seed: int = 0
 
 
 @dataclass
@@ -219,6 +233,7 @@ class TaskConfig:
     haptics: HapticsConfig = field(default_factory=HapticsConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     viewer: ViewerConfig = field(default_factory=ViewerConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
     source_path: str = ""                  # where it was loaded from (not a TOML key)
 
     def validate(self, where: str) -> None:
@@ -248,6 +263,21 @@ class TaskConfig:
         if self.inference.predictor not in PREDICTORS:
             bad("[inference] predictor", f"unknown predictor {self.inference.predictor!r} "
                                          f"(known: {', '.join(PREDICTORS)})")
+        t = self.transport
+        if t.mode not in ("peer", "client"):
+            bad("[transport] mode", "must be peer (on the rig) or client (another LAN machine)")
+        if (t.lan_listen or t.mode == "client") and t.tls is None:
+            bad("[transport.tls]", "LAN endpoints need TLS: set root_ca_certificate, certificate "
+                                    "and private_key (see `hapticworld certs`)")
+        if t.mode == "client" and not t.connect:
+            bad("[transport] connect", "a LAN client needs the rig's endpoint, e.g. [\"tls/10.0.0.1:7448\"]")
+        if t.lan_listen and not t.inference_hosts:
+            bad("[transport] inference_hosts", "name the certificate(s) allowed to publish predictions")
+        for endpoint in t.lan_listen:
+            if not endpoint.startswith("tls/"):
+                bad("[transport] lan_listen", f"{endpoint!r}: LAN endpoints must be tls/<address>:<port>")
+        if self.inference.remote and "inference" in self.rig.processes:
+            bad("[inference] remote", "remote inference runs elsewhere: remove inference from [rig] processes")
         if self.inference.physics.task not in SIM_TASKS:
             bad("[inference.physics] task", f"{self.inference.physics.task!r}: one of {', '.join(SIM_TASKS)}")
         for name in ("wire_clamp_nm",):
@@ -265,13 +295,22 @@ class TaskConfig:
                     bad(f"[{role}] {key}", f"expected {N_JOINTS} numbers, got {len(getattr(arm, key))}")
             if arm.follow not in ("leader", "command"):
                 bad(f"[{role}] follow", "must be leader or command")
-            if arm.hand.script not in ("sine", "press", "none"):
-                bad(f"[{role}.hand] script", "must be sine, press or none")
+            if arm.hand.script not in ("sine", "press", "pose", "none"):
+                bad(f"[{role}.hand] script", "must be sine, press, pose or none")
+            for key in ("home", "target"):
+                if len(getattr(arm.hand, key)) not in (0, N_JOINTS):
+                    bad(f"[{role}.hand] {key}", f"expected {N_JOINTS} numbers (or none), got {len(getattr(arm.hand, key))}")
+            if arm.hand.script == "pose" and not arm.hand.target:
+                bad(f"[{role}.hand] target", f"script pose needs a target pose ({N_JOINTS} numbers)")
             if arm.fault.kind not in FAULT_KINDS:
                 bad(f"[{role}.fault] kind", f"must be one of {', '.join(FAULT_KINDS)}")
             if arm.loop_hz < 100 or arm.publish_hz <= 0:
                 bad(f"[{role}] loop_hz", "the CAN loop needs ≥ 100 Hz and publish_hz > 0")
         h = self.haptics
+        if h.source not in ("prediction", "follower"):
+            bad("[haptics] source", f"{h.source!r}: must be prediction or follower")
+        if self.sim.task not in SIM_TASKS:
+            bad("[sim] task", f"{self.sim.task!r}: one of {', '.join(SIM_TASKS)}")
         if h.filter not in ("kalman", "lowpass"):
             bad("[haptics] filter", f"{h.filter!r}: must be kalman or lowpass")
         if len(h.gain) != N_JOINTS or any(g < 0 for g in h.gain):

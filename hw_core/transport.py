@@ -15,6 +15,7 @@ import json
 import logging
 import threading
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Iterator
 
 import zenoh
@@ -42,28 +43,38 @@ class TlsConfig:
 @dataclass
 class TransportConfig:
     rig: str = "local"
-    hub: str = DEFAULT_HUB                # the endpoint every process connects to
+    hub: str = DEFAULT_HUB                # the endpoint every process connects to ("" = none)
+    mode: str = "peer"                    # peer on the rig; client on another LAN machine
     listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
-    connect: list[str] = field(default_factory=list)  # extra endpoints (LAN peers)
+    connect: list[str] = field(default_factory=list)  # e.g. the rig's tls/<ip>:7448 (LAN host)
+    lan_listen: list[str] = field(default_factory=list)  # the hub's TLS endpoints for LAN hosts
+    inference_hosts: list[str] = field(default_factory=list)  # certificate names allowed to predict
     multicast_scouting: bool = False
     lease_ms: int = 2000                  # link lease: a silent peer is dropped after this
     tls: TlsConfig | None = None
-    access_control: dict | None = None    # zenoh `access_control` block, verbatim
 
     def zenoh_config(self, is_hub: bool = False) -> zenoh.Config:
         cfg = zenoh.Config()
-        cfg.insert_json5("mode", '"peer"')
+        # The hub is a router: it routes between the rig's processes and LAN hosts, and is
+        # where the access-control policy is enforced.
+        cfg.insert_json5("mode", json.dumps("router" if is_hub else self.mode))
         cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
-        listen = list(self.listen)
+        listen = [] if self.mode == "client" and not is_hub else list(self.listen)
         connect = list(self.connect)
         if is_hub:
-            listen = [self.hub] + [e for e in listen if not e.endswith(":0")]
-        else:
+            listen = [self.hub] + [e for e in listen if not e.endswith(":0")] + list(self.lan_listen)
+            if self.lan_listen:
+                from hw_core.lan.acl import rig_access_control
+
+                cfg.insert_json5("access_control", json.dumps(
+                    rig_access_control(self.rig, self.inference_hosts)))
+        elif self.hub:
             connect = [self.hub] + connect
         cfg.insert_json5("listen/endpoints", json.dumps(listen))
         cfg.insert_json5("connect/endpoints", json.dumps(connect))
-        # Keep retrying the hub instead of failing when a process starts before it.
-        cfg.insert_json5("connect/exit_on_failure", "false")
+        # On the rig, keep retrying the hub instead of failing when a process starts first;
+        # a LAN client fails at once (a wrong address is reported), then reconnects on its own.
+        cfg.insert_json5("connect/exit_on_failure", json.dumps(self.mode == "client" and not is_hub))
         cfg.insert_json5("transport/link/tx/lease", str(self.lease_ms))
         cfg.insert_json5("transport/link/tx/keep_alive", "4")
         if self.tls is not None:
@@ -76,8 +87,6 @@ class TransportConfig:
                 "enable_mtls": True,
             }
             cfg.insert_json5("transport/link/tls", json.dumps(tls))
-        if self.access_control is not None:
-            cfg.insert_json5("access_control", json.dumps(self.access_control))
         return cfg
 
 
@@ -252,12 +261,25 @@ class Transport:
         self.config = config
         self.source = source
         self.drops = DropCounter()
+        if config.tls is not None:
+            for key in ("root_ca_certificate", "certificate", "private_key"):
+                path = getattr(config.tls, key)
+                if not Path(path).is_file():
+                    raise TransportError(f"[transport.tls] {key}: no such file {path} "
+                                         f"(make one with `hapticworld certs`)")
         try:
             self.session = zenoh.open(config.zenoh_config(is_hub=is_hub))
         except zenoh.ZError as exc:
-            where = config.hub if is_hub else ", ".join(config.listen)
-            raise TransportError(f"cannot open the zenoh session on {where}: {exc} "
-                                 f"(is another rig using that port? set [transport] hub)") from None
+            if is_hub:
+                where = ", ".join([config.hub] + config.lan_listen)
+                hint = "is another rig using that port, or is the address not on this machine?"
+            elif config.mode == "client":
+                where = ", ".join(config.connect)
+                hint = ("is the rig running, is the address right, and do both hosts hold "
+                        "certificates from the same lab CA?")
+            else:
+                where, hint = ", ".join(config.listen), "set [transport] listen"
+            raise TransportError(f"cannot open the zenoh session on {where}: {exc} ({hint})") from None
         self._closables: list = []
 
     def key(self, name: str) -> str:

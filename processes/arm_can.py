@@ -84,7 +84,7 @@ def main(argv=None) -> int:
                             control.on_status(status.mode, status.feedback_enabled, now)
                         cmd = torque_sub.latest()
                         if cmd is not None:
-                            control.on_torque_command(cmd.tau, cmd.header.stamp_ns, cmd.feedback_on, now)
+                            control.on_torque_command(cmd.tau, cmd.header.stamp_ns, cmd.feedback_on, now, cmd.step)
                         wire, _ = control.compute(now, stamp_ns(), q, dq)
                         motors.send_torques(wire)
                         rt.set_health("ok", control.reason if control.reason else "")
@@ -101,7 +101,8 @@ def main(argv=None) -> int:
                     if cycle.index % publish_every == 0:
                         state_pub.put(JointState(role=role, q=q, dq=dq, tau=tau, tau_cmd=wire,
                                                  motor_state=[m.state for m in motors.motors],
-                                                 enabled=True))
+                                                 enabled=True,
+                                                 feedback_step=control.cmd_step if role == "leader" else -1))
                 # Ramp down before the motors are disabled (leader: no step in what the hand feels).
                 if role == "leader":
                     control.stop(mono_s())

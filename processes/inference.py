@@ -33,6 +33,7 @@ def main(argv=None) -> int:
         events = rt.transport.subscriber(topics.EPISODE_EVENT)
         pub = rt.transport.publisher(topics.WORLD_PREDICTION)
         action = np.zeros(N_JOINTS)
+        action_stamp_ns = 0
         rt.log.info("predictor %s (%s) ready", predictor.name, predictor.model_id)
         # Poll fast so that a Tick is answered within ~2 ms of its arrival.
         for cycle in rt.loop(500.0):
@@ -41,7 +42,7 @@ def main(argv=None) -> int:
                     predictor.reset()
             newest = leader.latest() or policy.latest()
             if newest is not None:
-                action = np.asarray(newest.q)
+                action, action_stamp_ns = np.asarray(newest.q), newest.header.stamp_ns
             tick_list = ticks.drain()
             if not tick_list:
                 continue
@@ -52,7 +53,7 @@ def main(argv=None) -> int:
             used = action if out.action is None else out.action
             pub.put(Prediction(step=tick.step, frame_format=out.frame_format, width=out.width,
                                height=out.height, frame=out.frame, tau_hat=out.tau,
-                               action=used, latency_ms=latency_ms,
+                               action=used, action_stamp_ns=action_stamp_ns, latency_ms=latency_ms,
                                predictor=predictor.name, model_id=predictor.model_id))
     return 0
 

@@ -28,9 +28,10 @@ CYCLE_HZ = 200.0
 def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
     resolved = run_dir / "config.json"
     save_resolved(cfg, resolved)
-    names = list(cfg.rig.processes)
     children = [Child(n, process_argv(n, resolved, run_dir), run_dir / "logs" / f"{n}.log")
-                for n in names]
+                for n in cfg.rig.processes]
+    # Remote inference is watched like a child (liveliness, heartbeat) but not started here.
+    names = list(cfg.rig.processes) + (["inference"] if cfg.inference.remote else [])
     status_line = StatusLine()
     with ProcessRuntime("supervisor", cfg, is_hub=True) as rt:
         t = rt.transport
@@ -45,6 +46,9 @@ def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
         start = mono_s()
         sup = Supervision(cfg.safety, required=names, started_at=start, period_s=cfg.period_s,
                           expects_predictions="inference" in names)
+        if cfg.transport.lan_listen:
+            status_line.note(f"LAN: inference hosts {', '.join(cfg.transport.inference_hosts)} "
+                             f"may connect on {', '.join(cfg.transport.lan_listen)} (TLS)")
         feedback_enabled = cfg.feedback.enabled
         for child in children:
             child.start()

@@ -35,6 +35,9 @@ class JointState(Message):
     tau_cmd: Annotated[tuple[float, ...], TAU]
     motor_state: Annotated[tuple[int, ...], ListOf(Int(0, 15), length=N_JOINTS, max_len=N_JOINTS)]
     enabled: Annotated[bool, Bool()]
+    # Leader: the world step of the TorqueCommand rendered in tau_cmd (-1: none), so the
+    # latency from a command to the torque on the wire can be measured end to end.
+    feedback_step: Annotated[int, Int(-1, MAX_U63)] = -1
 
 
 @message("hw.JointCommand", 1)
@@ -88,6 +91,7 @@ class Prediction(Message):
     frame: Annotated[bytes, Bytes()]
     tau_hat: Annotated[tuple[float, ...], TAU]
     action: Annotated[tuple[float, ...], Q]
+    action_stamp_ns: Annotated[int, Int(0, MAX_U63)] = 0   # header stamp of the command used (0: none)
     latency_ms: Annotated[float, Float(0.0, 1e6)]
     predictor: Annotated[str, NAME]
     model_id: Annotated[str, Str(128)]

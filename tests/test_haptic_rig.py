@@ -46,8 +46,9 @@ def leader_states(out):
 
 
 def run_press(tmp_path, feedback: bool, name: str):
-    rig = make_rig(tmp_path, PRESS.format(feedback=str(feedback).lower(), start=8.0), name)
-    proc = start_rig(rig, duration=16)
+    # The press starts 6 s after the leader is enabled: by then the rig is in RUN.
+    rig = make_rig(tmp_path, PRESS.format(feedback=str(feedback).lower(), start=6.0), name)
+    proc = start_rig(rig, duration=26)
     output = proc.communicate(timeout=120)[0]
     assert proc.returncode == 0, output
     q4 = np.array([s["q"][3] for s in leader_states(rig["out"])])

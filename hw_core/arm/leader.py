@@ -49,6 +49,7 @@ class LeaderControl:
         self.cmd_arrival = -np.inf       # monotonic s
         self.cmd_stamp_ns = 0
         self.cmd_feedback_on = False
+        self.cmd_step = -1
         self.mode = "STARTING"
         self.status_feedback = False
         self.status_arrival = -np.inf
@@ -57,7 +58,8 @@ class LeaderControl:
         self.reason = ""                 # why feedback is off right now (for the heartbeat)
 
     # ---- inputs
-    def on_torque_command(self, tau, stamp_ns: int, feedback_on: bool, now: float) -> None:
+    def on_torque_command(self, tau, stamp_ns: int, feedback_on: bool, now: float, step: int = -1) -> None:
+        self.cmd_step = step
         tau = np.asarray(tau, dtype=float)
         self.tau_cmd = np.where(np.isfinite(tau), tau, 0.0) if tau.shape == (8,) else np.zeros(8)
         self.cmd_stamp_ns, self.cmd_feedback_on, self.cmd_arrival = stamp_ns, feedback_on, now

@@ -132,8 +132,12 @@ class Motor:
         self.consecutive_missed = 0
 
     def silent_for(self, now: float) -> float:
-        """Seconds since the last feedback (or since the first command, if none came yet)."""
-        return 0.0 if self.silent_since is None else now - self.silent_since
+        """Seconds since the last feedback (or since the first command, if none came yet),
+        counted only while commands go unanswered: a host that was itself descheduled for a
+        while, with every command answered, has not heard a silent motor."""
+        if self.silent_since is None or self.consecutive_missed == 0:
+            return 0.0
+        return now - self.silent_since
 
     @property
     def has_error(self) -> bool:

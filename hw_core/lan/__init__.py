@@ -1,0 +1,1 @@
+"""LAN deployment: certificates for mutual TLS, and the zenoh access-control policy."""
