@@ -11,6 +11,7 @@ import sys
 SUBCOMMAND_MODULES = [
     "tools.run_cli",
     "tools.operator_cli",
+    "tools.lan_cli",
     "tools.can_cli",
     "tools.robot_cli",
     "tools.mcap_cli",
@@ -18,6 +19,7 @@ SUBCOMMAND_MODULES = [
     "tools.data_cli",
     "tools.model_cli",
     "tools.bench_cli",
+    "tools.demos_cli",
 ]
 
 
