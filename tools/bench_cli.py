@@ -27,6 +27,13 @@ def cmd_robot(args) -> int:
     return 0
 
 
+def cmd_latency(args) -> int:
+    from hw_core.bench.latency import run_latency_bench
+
+    print_report("latency", run_latency_bench(args.duration, remote=not args.local_only), args.json)
+    return 0
+
+
 def cmd_sim(args) -> int:
     from hw_core.sim.bench import bench_sim
 
@@ -55,3 +62,8 @@ def register(sub) -> None:
     sim.add_argument("--episodes", type=int, default=3, help="episodes actually generated (then extrapolated to 100)")
     sim.add_argument("--json", action="store_true", help="print one JSON object")
     sim.set_defaults(func=cmd_sim)
+    lat = bench.add_parser("latency", help="leader command → torque on the wire, inference local and remote (netns)")
+    lat.add_argument("--duration", type=float, default=15.0, metavar="S")
+    lat.add_argument("--local-only", action="store_true", help="skip the two-host run (needs root for ip netns)")
+    lat.add_argument("--json", action="store_true", help="print one JSON object")
+    lat.set_defaults(func=cmd_latency)

@@ -76,3 +76,48 @@ def register(sub) -> None:
     p.add_argument("--note", help="a note recorded with the event")
     p.add_argument("--task", default="demo")
     p.set_defaults(func=cmd_episode)
+    st = sub.add_parser("status", help="the rig's mode, once or as it changes (--follow)")
+    st.add_argument("--task", default="demo")
+    st.add_argument("--follow", action="store_true", help="keep printing each change (Ctrl-C stops)")
+    st.add_argument("--timeout", type=float, default=5.0, help="seconds without a status before saying so")
+    st.add_argument("--json", action="store_true", help="one JSON object per line")
+    st.set_defaults(func=cmd_status)
+
+
+def cmd_status(args) -> int:
+    """Print the rig's mode as it changes (--follow), or once."""
+    import json as json_module
+
+    try:
+        cfg = load_task(args.task)
+        transport = Transport(cfg.transport, "status")
+    except (ConfigError, TransportError) as exc:
+        print(f"error: {exc}")
+        return 2
+    try:
+        sub = transport.subscriber(topics.SUPERVISOR_STATUS)
+        last = None
+        deadline = time.monotonic() + args.timeout
+        while True:
+            status = sub.latest()
+            if status is not None:
+                deadline = time.monotonic() + args.timeout
+                key = (status.mode, status.reason)
+                if key != last:
+                    last = key
+                    if args.json:
+                        print(json_module.dumps(status.to_json()), flush=True)
+                    else:
+                        print(f"{status.mode} misses={status.deadline_misses} {status.reason}", flush=True)
+                if not args.follow:
+                    return 0
+            elif time.monotonic() > deadline:
+                print(f"error: no status from rig {cfg.transport.rig!r} for {args.timeout:g} s", flush=True)
+                if not args.follow:
+                    return 1
+                deadline = time.monotonic() + args.timeout
+            time.sleep(0.02)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        transport.close()
