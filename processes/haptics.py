@@ -1,9 +1,15 @@
-"""Haptics process: Predictions (10 Hz) → smooth, clamped TorqueCommands (≥ 200 Hz).
+"""Haptics process: world torques → smooth, clamped TorqueCommands (≥ 200 Hz).
 
-τ_render = −gain ⊙ (τ̂ − g(q_cmd)) (sign convention in hw_core/haptics/render.py), filtered
-(Kalman or low-pass), faded out when feedback is off or the mode is DEGRADED, cut at once in
-SAFE / ESTOP or without a fresh supervisor status, rate-limited, clamped. TorqueCommands keep
-streaming with feedback off, so prediction and logging go on.
+What is rendered is chosen by `[haptics] source`:
+- "prediction" (phase 2): each Prediction's τ̂ (10 Hz), with g at the commanded
+  configuration the prediction was made for;
+- "follower" (phase 1, bilateral teleoperation): the newest follower/state's measured τ
+  (~100 Hz), with g at the follower's measured configuration.
+Either way τ_render = −gain ⊙ (τ − g(q)) (sign convention in hw_core/haptics/render.py),
+filtered (Kalman or low-pass), faded out when feedback is off, the mode is DEGRADED or (with
+the follower source) the follower's state is stale, cut at once in SAFE / ESTOP or without a
+fresh supervisor status, rate-limited, clamped. TorqueCommands keep streaming with feedback
+off, so prediction and logging go on.
 """
 
 import sys
@@ -22,19 +28,27 @@ from schemas import TorqueCommand
 def main(argv=None) -> int:
     cfg, _ = process_args("haptics", argv)
     h = cfg.haptics
+    from_follower = h.source == "follower"
     model = RobotModel.load(cfg.robot.mount)
+    # Without a fresh target for 1.5 input periods the Kalman filter holds instead of extrapolating.
+    input_period_s = 1.0 / cfg.follower.publish_hz if from_follower else cfg.period_s
     renderer = HapticRenderer(
         model.gravity,
         make_filter(h.filter, h.lowpass_cutoff_hz, h.kalman_process_var, h.kalman_measurement_var,
-                    hold_after_s=1.5 * cfg.period_s),
+                    hold_after_s=1.5 * input_period_s),
         gain=np.array(h.gain), clamp_nm=np.array(cfg.safety.torque_clamp_nm),
         rate_limit_nm_per_s=h.rate_limit_nm_per_s, fade_s=h.fade_s)
     status_timeout = cfg.safety.status_timeout_ms / 1000
+    follower_stale_s = cfg.safety.staleness_ms / 1000
     with ProcessRuntime("haptics", cfg) as rt:
-        predictions = rt.transport.subscriber(topics.WORLD_PREDICTION, keep_all=True)
+        if from_follower:
+            follower = rt.transport.subscriber(topics.FOLLOWER_STATE, keep_all=False)
+        else:
+            predictions = rt.transport.subscriber(topics.WORLD_PREDICTION, keep_all=True)
         status_sub = rt.transport.subscriber(topics.SUPERVISOR_STATUS, keep_all=False)
         pub = rt.transport.publisher(topics.LEADER_TORQUE_CMD)
         mode, feedback_enabled, status_at = "STARTING", False, -np.inf
+        follower_at = -np.inf
         last = mono_s()
         for cycle in rt.loop(h.rate_hz):
             now = mono_s()
@@ -42,12 +56,20 @@ def main(argv=None) -> int:
             status = status_sub.latest()
             if status is not None:
                 mode, feedback_enabled, status_at = status.mode, status.feedback_enabled, now
-            for p in predictions.drain():
-                # g at the commanded configuration the prediction was made for.
-                renderer.on_prediction(p.step, np.array(p.tau_hat), np.array(p.action))
+            if from_follower:
+                state = follower.latest()
+                if state is not None:
+                    renderer.on_follower_state(np.array(state.tau), np.array(state.q))
+                    follower_at = now
+            else:
+                for p in predictions.drain():
+                    # g at the commanded configuration the prediction was made for.
+                    renderer.on_prediction(p.step, np.array(p.tau_hat), np.array(p.action))
             fresh = now - status_at <= status_timeout
             cut = not fresh or mode in ("SAFE", "ESTOP", "STARTING")
             allowed = fresh and mode == "RUN" and feedback_enabled
+            if from_follower and now - follower_at > follower_stale_s:
+                allowed = False  # the follower went quiet: fade out rather than hold its last torque
             tau = renderer.step(dt, allowed, cut=cut)
             pub.put(TorqueCommand(tau=tau, step=max(-1, renderer.last_step),
                                   feedback_on=bool(renderer.weight > 0)))

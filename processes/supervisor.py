@@ -20,6 +20,7 @@ from hw_core.procman import Child, process_argv, stop_all
 from hw_core.runtime import ProcessRuntime
 from hw_core.status_line import StatusLine
 from hw_core.supervision import RateMeter, Supervision
+from hw_core.viewer import viewer_url
 from schemas import EpisodeEvent, Heartbeat, SystemStatus, Tick
 
 CYCLE_HZ = 200.0
@@ -53,6 +54,9 @@ def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
         for child in children:
             child.start()
         status_line.note(f"run {cfg.task.name}: {', '.join(names)}; logs in {run_dir / 'logs'}")
+        if "viewer" in names:
+            status_line.note(f"operator view: {viewer_url(cfg.viewer.host, cfg.viewer.port)} "
+                             f"(open it in a browser)")
 
         step, next_tick = 0, start
         tick_rate = RateMeter(window_s=2.0)

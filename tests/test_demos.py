@@ -1,0 +1,262 @@
+"""Demonstrations: MCAP episodes → per-step training rows → npz / LeRobot exports → read back.
+
+A synthetic episode pins down the per-step alignment; a short rig run records real
+demonstrations (episode start / success / stop and a feedback switch sent over the rig's
+topics) and checks that they export and read back with every field.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from hw_core import topics
+from hw_core.camera import TestPattern, decode_image, encode_jpeg
+from hw_core.data.demos import (
+    ARRAY_FIELDS, FORMATS, find_episodes, read_demonstration, read_export, summarize,
+)
+from hw_core.data.demos import export as export_demos
+from hw_core.data.episode_writer import EpisodeWriter
+from schemas import (
+    EpisodeEvent, Header, JointState, OperatorCommand, Prediction, SystemStatus, TorqueCommand,
+)
+from schemas.logform import log_records
+from tests.helpers import wait_for, write_replay_episode
+from tests.rig import StatusWatch, make_rig, start_rig, stop
+from tools.cli import main as cli_main
+
+pytestmark = pytest.mark.timeout(180)
+
+T0 = 1_700_000_000_000_000_000
+MS = 1_000_000
+STEPS = 10
+
+
+def assert_same_demonstration(a, b):
+    for name in ARRAY_FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape, (name, x.dtype, y.dtype, x.shape, y.shape)
+        np.testing.assert_array_equal(x, y, err_msg=name)  # NaN where NaN, exactly
+    assert (a.episode_id, a.task, a.source, a.label, a.events) == \
+           (b.episode_id, b.task, b.source, b.label, b.events)
+
+
+# ----------------------------------------------------------------------------- synthetic
+def status(mode, feedback, t):
+    return SystemStatus(mode=mode, reason="", step=0, tick_rate_hz=10.0, deadline_misses=0,
+                        consecutive_misses=0, latency_p50_ms=1.0, latency_p99_ms=2.0,
+                        feedback_enabled=feedback, process_names=[], process_alive=[],
+                        process_restarts=[], header=Header(source="supervisor", stamp_ns=t))
+
+
+def event(kind, t):
+    return EpisodeEvent(kind=kind, episode="", note=f"{kind} note", header=Header(source="viewer", stamp_ns=t))
+
+
+def write_synthetic_episode(path):
+    """Ten world steps (100…109) with known values; see the assertions for the rules."""
+    pattern = TestPattern(32, 32)
+    records = []  # (log time, topic, message, keep the frame record)
+
+    def add(t, topic, msg, with_frame=True):
+        records.append((t, topic, msg, with_frame))
+
+    add(T0 - 50 * MS, "/supervisor/status", status("RUN", True, T0 - 50 * MS))
+    add(T0 - 10 * MS, "/episode/event", event("start", T0 - 10 * MS))
+    for k in range(STEPS + 1):
+        t = T0 + k * 100 * MS
+        add(t - 5 * MS, "/leader/state", JointState(
+            role="leader", q=[0.01 * k + 0.1 * j for j in range(8)], dq=[0.0] * 8, tau=[0.0] * 8,
+            tau_cmd=[0.0] * 8, motor_state=[1] * 8, enabled=True,
+            header=Header(source="leader", stamp_ns=t - 5 * MS)))
+        if k == 6:
+            add(t - 1 * MS, "/supervisor/status", status("DEGRADED", False, t - 1 * MS))
+        frame = encode_jpeg(pattern.read(k), 32, 32, 90)
+        add(t, "/world/prediction", Prediction(
+            step=100 + k, frame_format="jpeg", width=32, height=32, frame=frame,
+            tau_hat=[k + 0.5 * j for j in range(8)], action=[-0.01 * k] * 8, latency_ms=3.0,
+            predictor="replay", model_id="test", header=Header(source="inference", stamp_ns=t)),
+            with_frame=k < STEPS)  # the last prediction lost its frame (a crash's tail)
+        if k < STEPS - 1:  # step 109 is never rendered
+            for second in (0, 1):
+                ts = t + (20 + 40 * second) * MS
+                add(ts, "/leader/torque_cmd", TorqueCommand(
+                    tau=[0.1 * k + j + 0.5 * second for j in range(8)], step=100 + k, feedback_on=k < 5,
+                    header=Header(source="haptics", stamp_ns=ts)))
+        if k == 3:
+            add(t + 50 * MS, "/episode/event", event("fail", t + 50 * MS))
+        if k == 8:
+            add(t + 50 * MS, "/episode/event", event("success", t + 50 * MS))
+    add(T0 + 2000 * MS, "/episode/event", event("stop", T0 + 2000 * MS))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with EpisodeWriter(path, {"task": "synthetic", "episode": "synthetic_ep"}) as writer:
+        for t, topic, msg, with_frame in records:
+            out = log_records(topic, msg)
+            for record in out if with_frame else out[:1]:
+                writer.write(record, log_time_ns=t, publish_time_ns=msg.header.stamp_ns)
+    return pattern
+
+
+def test_a_recorded_episode_becomes_one_row_per_world_step(tmp_path):
+    pattern = write_synthetic_episode(tmp_path / "synthetic.mcap")
+    d = read_demonstration(tmp_path / "synthetic.mcap")
+    assert d.episode_id == "synthetic_ep" and d.task == "synthetic"
+    assert d.step.tolist() == list(range(100, 100 + STEPS))        # the frameless step is left out
+    np.testing.assert_allclose(d.t_s, np.arange(STEPS) * 0.1, atol=1e-9)
+    assert d.frame.shape == (STEPS, 32, 32, 3) and d.frame.dtype == np.uint8
+    expected = decode_image(encode_jpeg(pattern.read(4), 32, 32, 90))[:, :, ::-1]
+    np.testing.assert_array_equal(d.frame[4], expected)              # RGB, as recorded
+    for k in range(STEPS):
+        np.testing.assert_allclose(d.command[k], [0.01 * k + 0.1 * j for j in range(8)], rtol=1e-6)
+        np.testing.assert_allclose(d.state[k], [-0.01 * k] * 8, rtol=1e-6)
+        np.testing.assert_allclose(d.tau_hat[k], [k + 0.5 * j for j in range(8)], rtol=1e-6)
+    for k in range(STEPS - 1):                                       # the last render of each step
+        np.testing.assert_allclose(d.tau_render[k], [0.1 * k + j + 0.5 for j in range(8)], rtol=1e-6)
+    assert np.isnan(d.tau_render[STEPS - 1]).all()                   # never rendered: NaN
+    assert d.feedback_on.tolist() == [k < 5 for k in range(STEPS)]
+    assert d.feedback_enabled.tolist() == [k < 6 for k in range(STEPS)]
+    assert d.mode.tolist() == ["RUN"] * 6 + ["DEGRADED"] * 4
+    assert d.label == "success"                                      # the last mark wins
+    assert [e["kind"] for e in d.events] == ["start", "fail", "success", "stop"]
+    assert d.events[0]["source"] == "viewer" and d.events[1]["note"] == "fail note"
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_exports_read_back_with_every_field(tmp_path, fmt):
+    write_synthetic_episode(tmp_path / "rec" / "a.mcap")
+    original = read_demonstration(tmp_path / "rec" / "a.mcap")
+    out = export_demos([original, original], tmp_path / fmt, fmt)
+    back = read_export(out)
+    assert len(back) == 2
+    for d in back:
+        assert_same_demonstration(original, d)
+
+
+def test_lerobot_layout(tmp_path):
+    write_synthetic_episode(tmp_path / "a.mcap")
+    d = read_demonstration(tmp_path / "a.mcap")
+    out = export_demos([d, d, d], tmp_path / "lerobot", "lerobot")
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["codebase_version"] == "v2.0" and info["fps"] == 10.0
+    assert info["total_episodes"] == 3 and info["total_frames"] == 3 * STEPS
+    assert info["features"]["observation.images.prediction"]["shape"] == [32, 32, 3]
+    episodes = [json.loads(line) for line in (out / "meta" / "episodes.jsonl").read_text().splitlines()]
+    assert [e["length"] for e in episodes] == [STEPS] * 3
+    assert (out / "meta" / "tasks.jsonl").read_text().strip() == '{"task_index": 0, "task": "synthetic"}'
+    assert "observation.effort" in json.loads((out / "meta" / "stats.json").read_text())
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(out / "data" / "chunk-000" / "episode_000002.parquet")
+    assert set(table.column_names) == set(info["features"])
+    assert table.column("index").to_pylist() == list(range(2 * STEPS, 3 * STEPS))
+    assert table.column("timestamp").to_pylist()[1] == pytest.approx(0.1)
+    assert table.column("next.done").to_pylist() == [False] * (STEPS - 1) + [True]
+
+
+def test_cli_lists_and_exports(tmp_path, capsys):
+    rec = tmp_path / "rec"
+    write_synthetic_episode(rec / "run1" / "a.mcap")
+    write_synthetic_episode(rec / "run1" / "b.mcap")
+    (rec / "run1" / "b.recovered.mcap").write_bytes((rec / "run1" / "b.mcap").read_bytes())
+    write_replay_episode(rec / "play.mcap", steps=5)                # phase-1 data: no predictions
+    assert [p.name for p in find_episodes(rec)] == ["play.mcap", "a.mcap", "b.recovered.mcap"]
+    assert cli_main(["demos", "list", str(rec), "--json"]) == 0
+    captured = capsys.readouterr()
+    rows = json.loads(captured.out)
+    assert [r["steps"] for r in rows] == [STEPS, STEPS]
+    assert rows[0]["label"] == "success" and rows[0]["feedback_on_fraction"] == pytest.approx(0.5)
+    assert "play.mcap: not a demonstration" in captured.err
+    assert cli_main(["demos", "list", str(rec)]) == 0
+    table = capsys.readouterr().out
+    assert "synthetic_ep" in table and "success" in table and "50%" in table
+    out = tmp_path / "out"
+    assert cli_main(["demos", "export", str(rec), "--format", "npz", "--out", str(out)]) == 0
+    assert len(read_export(out)) == 2
+    assert cli_main(["demos", "export", str(rec), "--format", "npz", "--out", str(out)]) == 1
+    assert "not empty" in capsys.readouterr().err
+    assert cli_main(["demos", "export", str(rec), "--format", "npz", "--out", str(tmp_path / "f"),
+                     "--label", "fail"]) == 1
+
+
+# ----------------------------------------------------------------------------- a real rig
+RIG = """
+[rig]
+processes = ["leader", "haptics", "inference", "logger"]
+[safety]
+startup_grace_s = 30.0
+[leader]
+device = "emulated"
+# Two shared cores: a CPU stall must not trip the emulated motors' own command timeout.
+motor_command_timeout_ms = 1000.0
+[leader.hand]
+script = "sine"
+[inference]
+predictor = "replay"
+[inference.replay]
+episode = "{episode}"
+[logger]
+autostart = false
+"""
+
+
+def test_demonstrations_recorded_on_a_rig_export_and_read_back(tmp_path):
+    episode = write_replay_episode(tmp_path / "replay.mcap", steps=60)
+    rig = make_rig(tmp_path, RIG.format(episode=episode), "demos")
+    proc = start_rig(rig)
+    try:
+        watch = StatusWatch(rig)
+        events = watch.transport.publisher(topics.EPISODE_EVENT)
+        commands = watch.transport.publisher(topics.OPERATOR_COMMAND)
+        predictions = watch.transport.subscriber(topics.WORLD_PREDICTION, keep_all=True)
+        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+
+        def run_steps(n):
+            seen = []
+            assert wait_for(lambda: seen.extend(predictions.drain()) or len(seen) >= n, 30), len(seen)
+
+        def feedback(on):
+            commands.put(OperatorCommand(action="feedback_on" if on else "feedback_off"))
+            assert wait_for(lambda: watch.mode() and watch.last.feedback_enabled == on, 10)
+
+        predictions.drain()  # what came before the demonstration does not count
+        events.put(EpisodeEvent(kind="start", episode="demo_a", note="first"))
+        run_steps(15)
+        feedback(False)
+        run_steps(15)
+        feedback(True)
+        run_steps(15)
+        events.put(EpisodeEvent(kind="success", episode="", note=""))
+        events.put(EpisodeEvent(kind="stop", episode="", note=""))
+        events.put(EpisodeEvent(kind="start", episode="demo_b", note="second"))
+        run_steps(10)
+        events.put(EpisodeEvent(kind="fail", episode="", note=""))
+        events.put(EpisodeEvent(kind="stop", episode="", note=""))
+        done = lambda: all(p.exists() and summarize(p).complete  # noqa: E731
+                           for p in (rig["out"] / "demo_a.mcap", rig["out"] / "demo_b.mcap"))
+        assert wait_for(done, 20)
+        watch.close()
+    finally:
+        output = stop(proc)
+    assert proc.returncode == 0, output
+
+    a = read_demonstration(rig["out"] / "demo_a.mcap")
+    b = read_demonstration(rig["out"] / "demo_b.mcap")
+    assert (a.label, b.label) == ("success", "fail")
+    assert [e["kind"] for e in a.events] == ["start", "success", "stop"]
+    assert a.steps >= 40 and b.steps >= 8
+    assert np.all(np.diff(a.step) >= 1)
+    assert len({f.tobytes() for f in a.frame}) > 10                  # the frames move
+    ok = ~np.isnan(a.command[:, 0])
+    assert ok.mean() > 0.9 and np.ptp(a.command[ok, 3]) > 0.01       # the hand moves the leader
+    rendered = ~np.isnan(a.tau_render[:, 0])
+    assert rendered.mean() > 0.9
+    assert np.ptp(a.tau_hat[:, 0]) > 0.1                             # replay torques change per step
+    assert a.feedback_enabled.any() and not a.feedback_enabled.all()  # switched off, then on
+    assert a.feedback_on.any() and not a.feedback_on.all()
+    assert "RUN" in set(a.mode)
+    for fmt in FORMATS:
+        out = export_demos([a, b], tmp_path / f"export_{fmt}", fmt)
+        back = read_export(out)
+        assert len(back) == 2
+        assert_same_demonstration(a, back[0])
+        assert_same_demonstration(b, back[1])
