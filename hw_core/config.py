@@ -41,7 +41,7 @@ class TaskInfo:
 @dataclass
 class RigConfig:
     rate_hz: float = 10.0                  # the world step
-    processes: list[str] = field(default_factory=lambda: list(PROCESS_NAMES))
+    processes: list[str] = field(default_factory=lambda: ["camera", "inference", "logger"])
     status_rate_hz: float = 10.0
 
 
@@ -79,7 +79,7 @@ class CameraConfig:
 class HandConfig:
     """The emulated operator's hand on an emulated leader (ignored for a real arm)."""
 
-    script: str = "sine"                   # sine (sway around home), press (into a joint), none
+    script: str = "sine"                   # sine (sway around home), press (into a joint), pose (to a target), none
     press_joint: str = "joint4"
     press_offset_rad: float = 0.4          # how far past home the hand pushes
     press_start_s: float = 1.0            # after the arm is enabled
@@ -297,9 +297,9 @@ class TaskConfig:
                 bad(f"[{role}] follow", "must be leader or command")
             if arm.hand.script not in ("sine", "press", "pose", "none"):
                 bad(f"[{role}.hand] script", "must be sine, press, pose or none")
-            for key in ("home", "target"):
-                if len(getattr(arm.hand, key)) not in (0, N_JOINTS):
-                    bad(f"[{role}.hand] {key}", f"expected {N_JOINTS} numbers (or none), got {len(getattr(arm.hand, key))}")
+            for key, pose in (("home", arm.hand.home), ("target", arm.hand.target)):
+                if len(pose) not in (0, N_JOINTS):
+                    bad(f"[{role}.hand] {key}", f"expected {N_JOINTS} numbers (or none), got {len(pose)}")
             if arm.hand.script == "pose" and not arm.hand.target:
                 bad(f"[{role}.hand] target", f"script pose needs a target pose ({N_JOINTS} numbers)")
             if arm.fault.kind not in FAULT_KINDS:

@@ -32,7 +32,10 @@ def main(argv=None) -> int:
         policy = rt.transport.subscriber(topics.FOLLOWER_CMD)
         events = rt.transport.subscriber(topics.EPISODE_EVENT)
         pub = rt.transport.publisher(topics.WORLD_PREDICTION)
-        action = np.zeros(N_JOINTS)
+        # Before a command arrives, hold the predictor's own start pose (the physics world's
+        # arm would otherwise be driven to q = 0 and thrash while the leader comes up).
+        start = getattr(predictor, "start_q", None)
+        action = np.array(start, dtype=float) if start is not None else np.zeros(N_JOINTS)
         action_stamp_ns = 0
         rt.log.info("predictor %s (%s) ready", predictor.name, predictor.model_id)
         # Poll fast so that a Tick is answered within ~2 ms of its arrival.

@@ -22,6 +22,9 @@ from hw_core.runtime import ProcessRuntime, process_args
 from schemas import N_JOINTS, CompressedImage, JointState
 
 
+ENABLED = [int(MotorState.ENABLED)] * N_JOINTS  # simulated motors never fault
+
+
 def main(argv=None) -> int:
     cfg, _ = process_args("sim_follower", argv)
     arm, cam = cfg.follower, cfg.camera
@@ -38,7 +41,8 @@ def main(argv=None) -> int:
             return 2
         state_pub = rt.transport.publisher(topics.FOLLOWER_STATE)
         image_pub = rt.transport.publisher(topics.camera_image(cam.name))
-        command_sub = rt.transport.subscriber(topics.LEADER_STATE if arm.follow == "leader" else topics.FOLLOWER_CMD)
+        command_topic = topics.LEADER_STATE if arm.follow == "leader" else topics.FOLLOWER_CMD
+        command_sub = rt.transport.subscriber(command_topic)
         rt.log.info("sim follower: %s scene, seed %d, start pose %s", cfg.sim.task, cfg.sim.seed,
                     [round(float(v), 4) for v in sim.start_q])
         command_timeout_s = arm.command_timeout_ms / 1000
@@ -53,8 +57,7 @@ def main(argv=None) -> int:
                     command_at = now
                 state = sim.advance(now, None if cmd is None else cmd.q)
                 state_pub.put(JointState(role="follower", q=state.q, dq=state.dq, tau=state.tau,
-                                         tau_cmd=state.tau_cmd, motor_state=[int(MotorState.ENABLED)] * N_JOINTS,
-                                         enabled=True))
+                                         tau_cmd=state.tau_cmd, motor_state=ENABLED, enabled=True))
                 holding = now - command_at > command_timeout_s
                 rt.set_health("warn" if holding else "ok", "no command: holding position" if holding else "")
                 if now >= next_frame:

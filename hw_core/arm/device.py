@@ -16,7 +16,7 @@ from hw_core.can.bus import ArmConfig, BusConfig, MotorBus
 from hw_core.can.protocol import MotorState
 from hw_core.config import ArmSection, FaultConfig
 from hw_core.robot.plant import (
-    ContactWall, OperatorHand, PinocchioArmPlant, PressScript, SineScript, load_plant_data,
+    ContactWall, OperatorHand, PinocchioArmPlant, PoseScript, PressScript, SineScript, load_plant_data,
 )
 
 
@@ -34,18 +34,23 @@ def operator_hand(arm: ArmSection) -> OperatorHand | None:
     hand = arm.hand
     if hand.script == "none":
         return None
+    figures = load_plant_data()["operator_hand"]
+    home = list(hand.home) or figures["home"]
     if hand.script == "press":
-        home = load_plant_data()["operator_hand"]["home"]
         return OperatorHand(PressScript(home, hand.press_joint, hand.press_offset_rad,
                                         ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s,
                                         start_s=hand.press_start_s))
-    return OperatorHand(SineScript.default())
+    if hand.script == "pose":
+        return OperatorHand(PoseScript(home, hand.target, start_s=hand.press_start_s,
+                                       ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s))
+    return OperatorHand(SineScript(home, figures["sine_amplitude"], figures["sine_frequency_hz"]))
 
 
 def emulated_plant(role: str, arm: ArmSection, mount: str) -> PinocchioArmPlant:
     home = load_plant_data()["operator_hand"]["home"]
     external = None
     if role == "leader":
+        home = list(arm.hand.home) or home  # the leader starts where its hand holds it
         external = operator_hand(arm)
     elif arm.wall.enabled:
         w = arm.wall

@@ -8,6 +8,9 @@ Sign convention (tested in tests/test_haptics.py):
   So pressing into a contact (follower effort along +q) gives a leader torque along −q:
   the operator is pushed back out of the contact.
 
+In phase 1 the same law renders the follower's measured torque τ at its measured q in place of
+τ̂ (`on_follower_state`, [haptics] source = "follower").
+
 Then: filter (Kalman or low-pass), a weight that fades feedback in/out (feedback off, mode
 not RUN), a rate limit (N·m/s) and the per-joint clamp, in that order, so the clamp is last.
 Non-finite values never leave: they reset the filter and render zero.
@@ -50,12 +53,22 @@ class HapticRenderer:
             return -self.gain * (np.asarray(tau_hat, dtype=float) - self.gravity(np.asarray(q_cmd, dtype=float)))
 
     def on_prediction(self, step: int, tau_hat: np.ndarray, q_cmd: np.ndarray) -> None:
-        target = self.target(tau_hat, q_cmd)
+        """Phase 2: a world step's predicted torque, at the commanded configuration."""
+        if self._measure(self.target(tau_hat, q_cmd)):
+            self.last_step = step
+
+    def on_follower_state(self, tau_measured: np.ndarray, q_follower: np.ndarray) -> None:
+        """Phase 1: the follower's measured torque, at the follower's own configuration (its
+        gravity is that of where it is, not of where it was told to go). The same law and
+        filter as a prediction; there is no world step to name, so last_step stays."""
+        self._measure(self.target(tau_measured, q_follower))
+
+    def _measure(self, target: np.ndarray) -> bool:
         if not np.all(np.isfinite(target)):
             self.filter.reset()
-            return
+            return False
         self.filter.measure(target)
-        self.last_step = step
+        return True
 
     def step(self, dt: float, feedback_allowed: bool, cut: bool = False) -> np.ndarray:
         """Advance by dt. `feedback_allowed` False fades out (feedback off, DEGRADED);

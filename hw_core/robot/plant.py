@@ -237,6 +237,23 @@ class PressScript:
         return q, dq
 
 
+class PoseScript(PressScript):
+    """Move the whole arm to a pose and back: from home the target moves to `target` (8 joints)
+    with PressScript's cosine ramp over ramp_s, holds for hold_s, then ramps back and stays
+    home. A target past a contact (e.g. a tool pressed into a board) makes it a press in
+    task space."""
+
+    def __init__(self, home, target, start_s: float = 0.0, ramp_s: float = 1.0, hold_s: float = 3.0):
+        # PressScript's single-joint press is unused (offset 0): only its timing is shared.
+        super().__init__(home, 0, 0.0, ramp_s=ramp_s, hold_s=hold_s, start_s=start_s)
+        self.target = _per_joint(target, "target")
+
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        fraction, rate = self._fraction(t)
+        travel = self.target - self.home
+        return self.home + fraction * travel, rate * travel
+
+
 TargetScript = Callable[[float], "tuple[np.ndarray, np.ndarray]"]
 
 
