@@ -128,7 +128,8 @@ def compute_stats(episodes: list[EpisodeData]) -> dict:
     }
 
 
-def print_stats(stats: dict, out=sys.stdout) -> None:
+def print_stats(stats: dict, out=None) -> None:
+    out = out or sys.stdout  # looked up now: whoever captures stdout must see the table
     tasks = ", ".join(f"{n} {t}" for t, n in sorted(stats["tasks"].items()))
     d = stats["duration_s"]
     print(f"episodes       {stats['episodes']} ({tasks}), {stats['steps']} steps", file=out)
