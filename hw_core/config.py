@@ -22,7 +22,7 @@ from schemas import N_JOINTS
 
 PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics", "viewer", "sim_follower")
 DEVICES = ("emulated", "real")
-PREDICTORS = ("replay", "virtual_wall", "physics")
+PREDICTORS = ("replay", "virtual_wall", "physics", "learned")
 SIM_TASKS = ("wipe", "box_pivot", "kettlebell")
 FAULT_KINDS = ("none", "over_temperature", "over_current", "silence", "corrupt")
 
@@ -186,6 +186,14 @@ class PhysicsConfig:
 
 
 @dataclass
+class LearnedConfig:
+    """The learned world model (hw_core/model): a checkpoint and where its first context comes from."""
+
+    model: str = "models/tiny/model.pt"
+    context_episode: str = ""              # an episode whose first frames start the window ("" = the model's own)
+
+
+@dataclass
 class ReplayConfig:
     episode: str = "data/episodes/replay_demo.mcap"
     camera_topic: str = "/camera/head/image"
@@ -200,6 +208,7 @@ class InferenceConfig:
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     virtual_wall: VirtualWallConfig = field(default_factory=VirtualWallConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    learned: LearnedConfig = field(default_factory=LearnedConfig)
 
 
 @dataclass

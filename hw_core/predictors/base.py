@@ -64,4 +64,10 @@ def make_predictor(cfg) -> Predictor:
         p = cfg.inference.physics
         return PhysicsPredictor(p.task, p.seed, image_size=p.image_size,
                                 jpeg_quality=cfg.camera.jpeg_quality)
+    if name == "learned":
+        from hw_core.predictors.learned import LearnedPredictor
+
+        lc = cfg.inference.learned
+        return LearnedPredictor(cfg.resolve(lc.model),
+                                cfg.resolve(lc.context_episode) if lc.context_episode else None)
     raise PredictorError(f"unknown predictor {name!r} (set [inference] predictor)")

@@ -1,0 +1,182 @@
+"""World-model benchmark: step latency of `tiny` and `iws`, parameter counts, training speed,
+and what the torque readout costs.
+
+Latency is measured on exactly the inference path — `LearnedPredictor.step` (one dynamics
+forward over the window, decode, JPEG) — at batch 1 on this machine's CPU, with the thread
+count the predictor picks. Weights are freshly initialised (with the zero-initialised branches
+filled in, so no layer is skipped as zero): the cost of a step does not depend on what the
+weights are.
+
+The readout head's cost is given two ways: its own forward timed inside the step (robust on a
+busy machine), and the difference of step p50 with and without the head (the vision-only
+variant, the same weights otherwise), which noise from other processes can swamp.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import torch
+
+from hw_core.model.config import ModelConfig, get_config
+from hw_core.model.train import DistributedContext, WindowBatches, train_stage
+from hw_core.model.world_model import WorldModel
+
+Row = tuple[str, object, str]
+
+
+def fill_zero_branches(model: torch.nn.Module, seed: int = 0) -> torch.nn.Module:
+    """Give zero-initialised weights small random values (a trained model has none)."""
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in model.parameters():
+            if p.dim() > 1 and not p.any():
+                p.copy_(torch.randn(p.shape, generator=generator) * 0.02)
+    return model
+
+
+def build_benchmark_model(cfg: ModelConfig, seed: int = 0) -> WorldModel:
+    torch.manual_seed(seed)
+    return fill_zero_branches(WorldModel(cfg), seed).eval()
+
+
+def time_steps(predictor, steps: int, warmup: int) -> np.ndarray:
+    """Seconds per `predictor.step` over `steps` calls after `warmup` calls."""
+    rng = np.random.default_rng(0)
+    actions = rng.normal(0.0, 0.3, (warmup + steps, 8))
+    for a in actions[:warmup]:
+        predictor.step(a)
+    times = []
+    for a in actions[warmup:]:
+        t0 = time.perf_counter()
+        predictor.step(a)
+        times.append(time.perf_counter() - t0)
+    return np.asarray(times)
+
+
+def step_latency(cfg: ModelConfig, steps: int, warmup: int, threads: int | None = None,
+                 model: WorldModel | None = None) -> tuple[np.ndarray, float, int]:
+    """(seconds per step, median seconds in the torque head per step, threads used)."""
+    from hw_core.predictors.learned import LearnedPredictor
+
+    model = model or build_benchmark_model(cfg)
+    predictor = LearnedPredictor.from_model(model, threads=threads, model_id=f"bench:{cfg.name}")
+    head_times: list[float] = []
+    hooks = []
+    head = model.dynamics.torque_head
+    if head is not None:
+        started = {}
+        hooks.append(head.register_forward_pre_hook(lambda m, i: started.__setitem__("t", time.perf_counter())))
+        hooks.append(head.register_forward_hook(lambda m, i, o: head_times.append(time.perf_counter() - started["t"])))
+    try:
+        time_steps(predictor, warmup, 0)
+        head_times.clear()
+        times = time_steps(predictor, steps, 0)
+    finally:
+        for hook in hooks:
+            hook.remove()
+    # The median: one stall of a busy machine must not be billed to the head.
+    return times, float(np.median(head_times)) if head_times else 0.0, predictor.threads
+
+
+def vision_only(model: WorldModel) -> WorldModel:
+    """The same model without the torque head (identical weights otherwise)."""
+    cfg = dataclasses.replace(model.cfg, dynamics=dataclasses.replace(model.cfg.dynamics, torque_head=False))
+    other = WorldModel(cfg)
+    state = {k: v for k, v in model.state_dict().items() if not k.startswith("dynamics.torque_head.")}
+    other.load_state_dict(state)
+    return other.eval()
+
+
+def training_samples_per_s(cfg: ModelConfig, steps: int = 6, warmup: int = 2) -> float:
+    """Stage-2 training windows per second on random latents (batch of the config)."""
+    torch.manual_seed(0)
+    model = WorldModel(cfg)
+    model.autoencoder.requires_grad_(False)
+    window, size, channels = cfg.window, cfg.dynamics.latent_size, cfg.dynamics.latent_channels
+    rows = 64 + window
+    latents = torch.nn.functional.normalize(torch.randn(rows, channels, size, size), dim=1)
+    batches = WindowBatches(latents, torch.randn(rows, 8), torch.randn(rows, 8), np.arange(64),
+                            np.zeros(0, np.int64), window, cfg.train_dynamics.batch_size, torch.device("cpu"), 0)
+    train_cfg = dataclasses.replace(cfg.train_dynamics, val_every=0, log_every=10**9, checkpoint_every=10**9)
+    ctx = DistributedContext()
+    train_stage(model, "dynamics", batches, train_cfg, warmup, None, ctx, show_progress=False)
+    started = time.perf_counter()
+    train_stage(model, "dynamics", batches, train_cfg, steps, None, ctx, show_progress=False)
+    return steps * train_cfg.batch_size / (time.perf_counter() - started)
+
+
+def reference_conv_ms(repeats: int = 30) -> float:
+    """Median time of one fixed conv (64→64 channels, 3×3, 10 frames of 16×16: 94 M MACs) with
+    the current threads: a yardstick for how fast (or how busy) this machine is right now."""
+    x, w = torch.randn(10, 64, 16, 16), torch.randn(64, 64, 3, 3)
+    times = []
+    with torch.inference_mode():
+        for i in range(repeats + 3):
+            t0 = time.perf_counter()
+            torch.nn.functional.conv2d(x, w, padding=1)
+            if i >= 3:
+                times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
+def bench_model(tiny_steps: int = 100, iws_steps: int = 5, threads: int | None = None,
+                include_iws: bool = True) -> list[Row]:
+    """The figures of `hapticworld bench model`: (name, value, unit) rows."""
+    rows: list[Row] = []
+    tiny = get_config("tiny")
+    model = build_benchmark_model(tiny)
+    counts = model.parameter_counts()
+    times, head_s, used_threads = step_latency(tiny, tiny_steps, warmup=10, threads=threads, model=model)
+    plain, _, _ = step_latency(tiny, tiny_steps, warmup=10, threads=threads, model=vision_only(model))
+    p50, p99 = np.percentile(times, 50) * 1e3, np.percentile(times, 99) * 1e3
+    plain_p50 = np.percentile(plain, 50) * 1e3
+    rows += [
+        ("threads", used_threads, ""),
+        ("reference_conv_ms", reference_conv_ms(), "ms"),
+        ("tiny_step_p50", float(p50), "ms"),
+        ("tiny_step_p99", float(p99), "ms"),
+        ("tiny_step_rate_p99", float(1000.0 / p99), "Hz"),
+        ("tiny_params_total", counts["total"], ""),
+        ("tiny_params_torque_head", counts["torque_head"], ""),
+        ("tiny_torque_head_share_of_params", 100.0 * counts["torque_head"] / counts["total"], "%"),
+        ("tiny_torque_head_time", head_s * 1e3, "ms"),
+        ("tiny_torque_head_share_of_step", 100.0 * head_s * 1e3 / p50, "%"),
+        ("tiny_vision_only_step_p50", float(plain_p50), "ms"),
+        ("tiny_head_vs_vision_only_p50", float(100.0 * (p50 - plain_p50) / plain_p50), "%"),
+        ("tiny_train_samples_per_s", training_samples_per_s(tiny), "windows/s"),
+    ]
+    if include_iws:
+        iws = get_config("iws")
+        model = build_benchmark_model(iws)
+        counts = model.parameter_counts()
+        times, head_s, _ = step_latency(iws, iws_steps, warmup=1, threads=threads, model=model)
+        p50, p99 = np.percentile(times, 50) * 1e3, np.percentile(times, 99) * 1e3
+        rows += [
+            ("iws_step_p50", float(p50), "ms"),
+            ("iws_step_p99", float(p99), "ms"),
+            ("iws_params_total", counts["total"], ""),
+            ("iws_params_decoder", counts["decoder"], ""),
+            ("iws_params_dynamics", counts["dynamics"], ""),
+            ("iws_params_encoder", counts["encoder"], ""),
+            ("iws_params_torque_head", counts["torque_head"], ""),
+            ("iws_torque_head_share_of_params", 100.0 * counts["torque_head"] / counts["total"], "%"),
+            ("iws_torque_head_share_of_step", 100.0 * head_s * 1e3 / p50, "%"),
+            ("iws_train_samples_per_s", training_samples_per_s(iws, steps=2, warmup=1), "windows/s"),
+        ]
+    return rows
+
+
+if __name__ == "__main__":
+    import argparse
+
+    from hw_core.bench.report import print_report
+
+    parser = argparse.ArgumentParser(description="world-model benchmark")
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--no-iws", action="store_true")
+    parser.add_argument("--tiny-steps", type=int, default=100)
+    args = parser.parse_args()
+    print_report("model", bench_model(tiny_steps=args.tiny_steps, include_iws=not args.no_iws), args.json)

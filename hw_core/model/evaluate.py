@@ -1,0 +1,199 @@
+"""Evaluation on held-out episodes: torque error and open-loop frame error.
+
+    hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes val|all]
+
+Every held-out episode is cut into open-loop rollouts of `segment` steps (default 50, the
+longest horizon): each starts from the W-1 recorded frames before it and is then driven only
+by the recorded commands, exactly as the learned predictor runs (rollout.WorldModelRunner).
+Every rolled-out step gives a torque prediction, so the torque figures cover the whole
+episode but its first W-1 steps.
+
+Figures:
+- torque RMSE in N·m over all predicted steps and joints, and per joint;
+- per-joint RMSE normalised by that joint's peak |τ| in the episode (%), averaged over
+  episodes; joints whose peak is below 0.01 N·m (e.g. an idle gripper) are left out of the
+  mean and reported as null;
+- frame PSNR (dB, uint8 frames) at 1, 10 and 50 steps into the rollouts;
+- a PNG of predicted against measured torque for the three joints with the largest peak
+  torques of the first held-out episode.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hw_core.model.dataset import DatasetError, PlayDataset
+from hw_core.model.rollout import WorldModelRunner
+from hw_core.model.world_model import ModelFileError, load_world_model
+from hw_core.paths import MODELS
+
+DEFAULT_MODEL = MODELS / "tiny" / "model.pt"
+HORIZONS = (1, 10, 50)
+JOINT_NAMES = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6", "joint7", "gripper")
+MIN_PEAK_NM = 0.01
+
+
+class EvaluationError(RuntimeError):
+    pass
+
+
+def psnr(predicted: np.ndarray, target: np.ndarray) -> float:
+    """PSNR in dB of two uint8 images (inf when identical)."""
+    mse = np.mean((predicted.astype(np.float64) - target.astype(np.float64)) ** 2)
+    return float("inf") if mse == 0 else float(10 * math.log10(255.0 ** 2 / mse))
+
+
+def load_model_for_eval(model_path: Path | str | None):
+    path = Path(model_path) if model_path is not None else DEFAULT_MODEL
+    hint = ("the shipped model is not there yet; train one: hapticworld train autoencoder --config tiny "
+            "--data DIR, then hapticworld train dynamics --config tiny --data DIR, and pass "
+            "--model runs/model/tiny/model.pt") if model_path is None else ""
+    return path, load_world_model(path, hint=hint)
+
+
+def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, episodes: str = "val",
+             horizons: tuple[int, ...] = HORIZONS, segment: int | None = None,
+             out_dir: Path | str | None = None, cache_dir: Path | str | None = None,
+             max_episodes: int | None = None, log=None) -> dict:
+    """Run the evaluation; returns the figures as a JSON-ready dict (and writes the plot)."""
+    if episodes not in ("val", "all"):
+        raise EvaluationError(f"--episodes {episodes!r}: use val or all")
+    path, model = load_model_for_eval(model_path)
+    cfg = model.cfg
+    dataset = PlayDataset.from_directory(data_dir, cfg.data, cfg.image_size, cache_dir)
+    names = dataset.val_names if episodes == "val" else dataset.names
+    if not names:
+        raise EvaluationError(f"{data_dir}: no held-out episodes ({len(dataset.names)} episode(s), all in "
+                              f"the training split); add episodes or use --episodes all")
+    if max_episodes:
+        names = names[:max_episodes]
+    context = cfg.window - 1
+    segment = segment or max(horizons)
+    runner = WorldModelRunner(model)
+    has_torque = model.has_torque_head
+
+    squared_error = np.zeros(8)
+    predicted_steps = 0
+    nrmse_rows = []                                    # (episodes, 8), NaN where the peak is tiny
+    psnr_at = {h: [] for h in horizons}
+    plot_series = None
+    for index, name in enumerate(names):
+        ep = dataset.episode(name)
+        frames, actions, torques = ep["frames"], ep["actions"], ep["torques"]
+        n = len(frames)
+        if n <= context:
+            continue
+        if log:
+            log(f"evaluating {name} ({index + 1}/{len(names)}, {n} steps)")
+        latents = runner.encode_frames(frames)
+        tau_hat = np.full((n, 8), np.nan)
+        for start in range(context, n, segment):
+            runner.set_context_latents(latents[start - context:start],
+                                       torch.from_numpy(actions[start - context:start]))
+            for h in range(1, min(segment, n - start) + 1):
+                k = start + h - 1
+                latent, tau = runner.step(actions[k])
+                if tau is not None:
+                    tau_hat[k] = tau
+                if h in psnr_at:
+                    psnr_at[h].append(psnr(runner.decode(latent), frames[k]))
+        if has_torque:
+            predicted = ~np.isnan(tau_hat[:, 0])
+            error = tau_hat[predicted] - torques[predicted]
+            squared_error += (error ** 2).sum(0)
+            predicted_steps += int(predicted.sum())
+            rmse = np.sqrt((error ** 2).mean(0))
+            peak = np.abs(torques).max(0)
+            nrmse_rows.append(np.where(peak >= MIN_PEAK_NM, rmse / np.maximum(peak, 1e-12), np.nan))
+            if plot_series is None:
+                plot_series = (name, torques, tau_hat)
+    if not psnr_at[min(horizons)]:
+        raise EvaluationError(f"held-out episodes are all shorter than the model's window ({cfg.window} steps)")
+
+    result = {
+        "model": str(path),
+        "model_config": cfg.name,
+        "model_step": model.step,
+        "torque_head": has_torque,
+        "data_matches_training": model.data_fingerprint == dataset.fingerprint,
+        "episodes": len(names),
+        "episode_split": episodes,
+        "rollout_segment_steps": segment,
+        "steps_predicted": predicted_steps,
+        "psnr_db": {str(h): (float(np.mean(v)) if v else None) for h, v in psnr_at.items()},
+        "psnr_samples": {str(h): len(v) for h, v in psnr_at.items()},
+    }
+    if has_torque and predicted_steps:
+        per_joint = np.sqrt(squared_error / predicted_steps)
+        with np.errstate(all="ignore"):
+            nrmse = np.nanmean(np.array(nrmse_rows), axis=0) * 100
+        result.update({
+            "torque_rmse_nm": float(np.sqrt(squared_error.sum() / (predicted_steps * 8))),
+            "torque_rmse_per_joint_nm": [float(v) for v in per_joint],
+            "torque_nrmse_per_joint_pct": [None if np.isnan(v) else float(v) for v in nrmse],
+            "torque_nrmse_mean_pct": float(np.nanmean(nrmse)) if np.any(~np.isnan(nrmse)) else None,
+        })
+    if plot_series is not None:
+        out = Path(out_dir) if out_dir is not None else Path("runs") / "eval"
+        result["plot"] = str(plot_torques(*plot_series, cfg.data.rate_hz,
+                                          out / f"torque_{Path(plot_series[0]).stem}.png"))
+    return result
+
+
+def plot_torques(name: str, measured: np.ndarray, predicted: np.ndarray, rate_hz: float, path: Path) -> Path:
+    """Predicted against measured torque for the three joints with the largest peak |τ|."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    joints = np.argsort(-np.abs(measured).max(0))[:3]
+    time_s = np.arange(len(measured)) / rate_hz
+    fig, axes = plt.subplots(len(joints), 1, figsize=(8, 2.2 * len(joints)), sharex=True, dpi=100)
+    for ax, j in zip(np.atleast_1d(axes), joints):
+        ax.plot(time_s, measured[:, j], color="black", linewidth=1.2, label="measured")
+        ax.plot(time_s, predicted[:, j], color="tab:red", linewidth=1.0, label="predicted")
+        ax.set_ylabel(f"{JOINT_NAMES[j]} [N·m]")
+        ax.grid(True, alpha=0.3)
+    np.atleast_1d(axes)[0].legend(loc="upper right", fontsize=8)
+    np.atleast_1d(axes)[0].set_title(f"{name}: predicted vs measured torque")
+    np.atleast_1d(axes)[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def format_report(result: dict) -> str:
+    """The readable table `hapticworld eval` prints."""
+    lines = [f"world model {result['model']} ({result['model_config']}, step {result['model_step']})",
+             f"  held-out episodes      {result['episodes']} ({result['episode_split']}), "
+             f"open-loop rollouts of {result['rollout_segment_steps']} steps"]
+    if not result["data_matches_training"]:
+        lines.append("  note: this data differs from the model's training data (fingerprint)")
+    if "torque_rmse_nm" in result:
+        lines.append(f"  torque RMSE            {result['torque_rmse_nm']:.3f} N·m   (paper: 0.26–0.38)")
+        nrmse = result["torque_nrmse_mean_pct"]
+        lines.append(f"  normalised RMSE (mean) {nrmse:.2f} %     (paper: 3.5–4.8; target ≤ 5)"
+                     if nrmse is not None else "  normalised RMSE (mean) n/a")
+        lines.append("  joint     RMSE [N·m]  RMSE/peak [%]")
+        for name, rmse, pct in zip(JOINT_NAMES, result["torque_rmse_per_joint_nm"],
+                                   result["torque_nrmse_per_joint_pct"]):
+            shown = f"{pct:8.2f}" if pct is not None else "     n/a"
+            lines.append(f"  {name:<8}  {rmse:10.3f}  {shown}")
+    else:
+        lines.append("  torque: none (a vision-only model)")
+    for h, value in result["psnr_db"].items():
+        shown = f"{value:.2f} dB" if value is not None else "n/a (episodes too short)"
+        lines.append(f"  frame PSNR at {h:>2} steps {shown}  ({result['psnr_samples'][h]} rollouts)")
+    if "plot" in result:
+        lines.append(f"  plot                   {result['plot']}")
+    return "\n".join(lines)
+
+
+__all__ = ["DEFAULT_MODEL", "DatasetError", "EvaluationError", "ModelFileError", "evaluate", "format_report", "psnr"]

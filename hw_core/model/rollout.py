@@ -1,0 +1,111 @@
+"""The inference path: one autoregressive world step at a time over a sliding window.
+
+The window holds the W-1 newest latents (context) and their commanded positions; a step
+appends the new command, puts pure noise in the newest slot, and runs the dynamics once
+(T-1 → 0): the same forward pass gives the newest latent and the torque of that frame. The
+latent is re-normalised (unit length per location, like the encoder's), decoded to a frame
+and slid into the context.
+
+Context frames are labelled with the small "stabilisation" noise level (15 of 1000) but no
+noise is added at inference: they already carry the model's own error, which is what the
+label stands for, and a step stays a pure function of (context, command, seed).
+
+Used by the learned predictor, by evaluation and by the benchmark, so the three measure the
+same code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from hw_core.model.autoencoder import l2_normalise
+from hw_core.model.dataset import frames_to_tensor_layout, tensor_layout_to_frames
+from hw_core.model.world_model import WorldModel
+
+
+class WorldModelRunner:
+    def __init__(self, model: WorldModel, seed: int | None = None):
+        self.model = model.eval()
+        self.cfg = model.cfg
+        self.context_frames = self.cfg.window - 1
+        self.seed = self.cfg.seed if seed is None else seed
+        self.device = next(model.parameters()).device
+        self.generator = torch.Generator().manual_seed(self.seed)
+        self.latents = model.initial_latents.clone()           # (W-1, C, h, w)
+        self.actions = model.norm.actions(model.initial_actions.clone())  # (W-1, 8) normalised
+        self._initial = (self.latents.clone(), self.actions.clone())
+        self._levels = model.schedule.grid(self.cfg.dynamics.sample_steps)
+        size = self.cfg.image_size
+        self._decoder_noise = model.schedule.noise_like(
+            torch.empty(1, 3, size, size), torch.Generator().manual_seed(self.seed + 1)).to(self.device)
+
+    # ------------------------------------------------------------------ context
+    @torch.inference_mode()
+    def encode_frames(self, frames: np.ndarray) -> torch.Tensor:
+        """BGR uint8 (N, H, W, 3) at the model's resolution → latents (N, C, h, w)."""
+        images = torch.from_numpy(frames_to_tensor_layout(frames)).to(self.device)
+        return self.model.autoencoder.encode(images)
+
+    def set_context(self, frames: np.ndarray, actions_q: np.ndarray) -> None:
+        """Start from recorded frames (K, H, W, 3) and their commands (K, 8). With fewer than
+        W-1 frames the first one is repeated before them (a robot at rest until then)."""
+        self.set_context_latents(self.encode_frames(frames), torch.as_tensor(actions_q, dtype=torch.float32))
+
+    @torch.inference_mode()
+    def set_context_latents(self, latents: torch.Tensor, actions_q: torch.Tensor) -> None:
+        latents, actions_q = latents[-self.context_frames:], actions_q[-self.context_frames:]
+        missing = self.context_frames - len(latents)
+        if missing > 0:
+            latents = torch.cat([latents[:1].expand(missing, *latents.shape[1:]), latents])
+            actions_q = torch.cat([actions_q[:1].expand(missing, -1), actions_q])
+        self.latents = latents.to(self.device).clone()
+        self.actions = self.model.norm.actions(actions_q.to(self.device).float())
+        self._initial = (self.latents.clone(), self.actions.clone())
+        self.generator.manual_seed(self.seed)
+
+    def reset(self) -> None:
+        """Back to the context last set (or the model's initial context), same noise seed."""
+        self.latents, self.actions = self._initial[0].clone(), self._initial[1].clone()
+        self.generator.manual_seed(self.seed)
+
+    # ------------------------------------------------------------------ stepping
+    @torch.inference_mode()
+    def step(self, action_q) -> tuple[torch.Tensor, np.ndarray | None]:
+        """One world step from the newest command (8,) rad → (newest latent (C, h, w),
+        its torque (8,) N·m, None for a vision-only model)."""
+        model, schedule = self.model, self.model.schedule
+        action = model.norm.actions(torch.as_tensor(np.asarray(action_q, np.float32)).to(self.device))
+        actions = torch.cat([self.actions, action[None]])                        # (W, 8)
+        frames = self.context_frames + 1
+        noise = schedule.noise_like(torch.empty(self.latents.shape[1:]), self.generator).to(self.device)
+        x = noise                                                                 # (C, h, w) at T-1
+        context_level = self.cfg.dynamics.context_noise_level
+        tau = None
+        for t_level, s_level in zip(self._levels[:-1], self._levels[1:]):
+            t = torch.full((1, frames), context_level, dtype=torch.long, device=self.device)
+            s = t.clone()
+            t[0, -1], s[0, -1] = t_level, s_level
+            window = torch.cat([self.latents, x[None]])[None]                     # (1, W, C, h, w)
+            v, tau_normalised = model.dynamics(window, t, s, actions[None])
+            x = schedule.consistency(x, t[0, -1], s[0, -1], v[0, -1])
+            if tau_normalised is not None:
+                tau = tau_normalised[0, -1]                                        # (8,)
+        latent = l2_normalise(x, dim=0)
+        self.latents = torch.cat([self.latents[1:], latent[None]])
+        self.actions = actions[1:]
+        tau_nm = model.norm.torques_nm(tau).cpu().numpy().astype(np.float64) if tau is not None else None
+        return latent, tau_nm
+
+    @torch.inference_mode()
+    def decode(self, latent: torch.Tensor) -> np.ndarray:
+        """latent (C, h, w) → BGR uint8 frame (H, W, 3). The decoder's starting noise is the
+        same every call, so a frame is a function of its latent alone (and decoding a step
+        or not never shifts the dynamics' noise)."""
+        image = self.model.autoencoder.decode(latent[None], noise=self._decoder_noise)[0]
+        return tensor_layout_to_frames(image.cpu().numpy())
+
+    def step_frame(self, action_q) -> tuple[np.ndarray, np.ndarray | None]:
+        """One world step → (frame BGR uint8 (H, W, 3), torque (8,) N·m or None)."""
+        latent, tau = self.step(action_q)
+        return self.decode(latent), tau

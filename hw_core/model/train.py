@@ -1,0 +1,445 @@
+"""Training: stage 1 (autoencoder), stage 2 (dynamics + torque head, autoencoder frozen).
+
+    hapticworld train autoencoder --config tiny --data DIR [--out DIR] [--steps N] [--resume CKPT]
+    hapticworld train dynamics    --config tiny --data DIR [--autoencoder CKPT] [--no-torque-head] …
+
+Runs on a CPU, one GPU, or several processes under torchrun (DDP: NCCL on GPUs, gloo on
+CPUs): every rank draws its own batches, DDP averages the gradients, rank 0 writes the files.
+
+Files in --out (default runs/model/<config>):
+  autoencoder.pt       stage-1 checkpoint (weights, optimiser, step, history, config, data fingerprint)
+  dynamics.pt          stage-2 checkpoint (the same, for the dynamics)
+  model.pt             the world model for inference: weights, config, normalisation,
+                       fingerprint, step — no optimiser (what eval and the predictor load)
+  <stage>_curves.png   learning curves
+
+Optimiser as in the facts file: AdamW (betas 0.9/0.999, weight decay 1e-4), linear warm-up,
+gradient clip 1.0, fp32. Stage 2 encodes every frame once with the frozen encoder and trains
+on the cached latents.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.nn as nn
+import torch.nn.functional as F
+from torch.nn.parallel import DistributedDataParallel
+
+from hw_core.model.config import DynamicsConfig, ModelConfig, TrainConfig
+from hw_core.model.dataset import PlayDataset, frames_to_tensor_layout
+from hw_core.model.progress import ProgressBar, plot_learning_curves
+from hw_core.model.schedule import NoiseSchedule
+from hw_core.model.world_model import (
+    ModelFileError, WorldModel, model_payload, read_checkpoint, save_world_model,
+)
+
+STAGES = ("autoencoder", "dynamics")
+
+
+class TrainingError(RuntimeError):
+    """Something the user must fix before training can run (named in the message)."""
+
+
+def log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+# ----------------------------------------------------------------------------- objectives
+class AutoencoderObjective(nn.Module):
+    """Stage-1 loss as a module, so DDP can wrap it: consistency MSE of the decoder."""
+
+    def __init__(self, autoencoder: nn.Module):
+        super().__init__()
+        self.autoencoder = autoencoder
+
+    def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor]:  # images (B, 3, H, W)
+        return {"loss": self.autoencoder.loss(images)}
+
+
+class DynamicsObjective(nn.Module):
+    """Stage-2 loss L = L_dyn + λ·L_τ on a window (B, T, …).
+
+    Context frames 0…T-2 are noised at t = s drawn per frame from [1, train_context_noise_max);
+    the newest frame gets a (t, s) pair of the dynamics' step grid (one step: T-1 → 0).
+    L_dyn: MSE of G(x_t, t, s) against x_s (same ε) on the newest frame.
+    L_τ: MSE of the normalised torques at every frame of the window.
+    """
+
+    def __init__(self, dynamics: nn.Module, schedule: NoiseSchedule, cfg: DynamicsConfig, torque_weight: float = 1.0):
+        super().__init__()
+        self.dynamics = dynamics
+        self.schedule = schedule
+        self.cfg = cfg
+        self.torque_weight = torque_weight
+
+    def forward(self, latents: torch.Tensor, actions: torch.Tensor, torques: torch.Tensor) -> dict[str, torch.Tensor]:
+        # latents (B, T, C, h, w) clean; actions, torques (B, T, 8) normalised
+        b, frames = latents.shape[:2]
+        device = latents.device
+        t = torch.randint(1, self.cfg.train_context_noise_max, (b, frames), device=device)
+        s = t.clone()
+        t_new, s_new = self.schedule.sample_pairs(self.cfg.train_steps, b, device)
+        t[:, -1], s[:, -1] = t_new, s_new
+        eps = self.schedule.noise_like(latents)
+        x_t = self.schedule.q_sample(latents, t, eps)
+        v, tau = self.dynamics(x_t, t, s, actions)
+        prediction = self.schedule.consistency(x_t[:, -1], t_new, s_new, v[:, -1])
+        target = self.schedule.q_sample(latents[:, -1], s_new, eps[:, -1])
+        losses = {"dyn": F.mse_loss(prediction, target)}
+        if tau is not None:
+            losses["tau"] = F.mse_loss(tau, torques)
+            losses["loss"] = losses["dyn"] + self.torque_weight * losses["tau"]
+        else:
+            losses["loss"] = losses["dyn"]
+        return losses
+
+
+# ----------------------------------------------------------------------------- batches
+class FrameBatches:
+    """Stage 1: random single frames of the training rows; fixed validation batches."""
+
+    def __init__(self, frames: np.ndarray, train_rows: np.ndarray, val_rows: np.ndarray,
+                 batch_size: int, device: torch.device, seed: int):
+        if not len(train_rows):
+            raise TrainingError("no training frames (every episode is empty or held out)")
+        self.frames, self.train_rows, self.val_rows = frames, train_rows, val_rows
+        self.batch_size, self.device = batch_size, device
+        self.rng = np.random.default_rng(seed)
+
+    def _batch(self, rows) -> tuple[torch.Tensor]:
+        images = frames_to_tensor_layout(self.frames[np.sort(rows)])
+        return (torch.from_numpy(images).to(self.device),)
+
+    def train_batch(self):
+        return self._batch(self.rng.choice(self.train_rows, self.batch_size))
+
+    def val_batches(self, count: int) -> list:
+        if not len(self.val_rows):
+            return []
+        rng = np.random.default_rng(12345)
+        return [self._batch(rng.choice(self.val_rows, self.batch_size)) for _ in range(count)]
+
+
+class WindowBatches:
+    """Stage 2: random windows of cached latents with their normalised actions and torques.
+
+    latents (N, C, h, w); actions, torques (N, 8) normalised; *_starts: first rows of windows.
+    """
+
+    def __init__(self, latents: torch.Tensor, actions: torch.Tensor, torques: torch.Tensor,
+                 train_starts: np.ndarray, val_starts: np.ndarray, window: int,
+                 batch_size: int, device: torch.device, seed: int):
+        if not len(train_starts):
+            raise TrainingError(f"no training windows: every training episode is shorter than "
+                                f"{window} steps at the model's rate")
+        self.latents, self.actions, self.torques = latents.to(device), actions.to(device), torques.to(device)
+        self.train_starts, self.val_starts = train_starts, val_starts
+        self.window, self.batch_size, self.device = window, batch_size, device
+        self.rng = np.random.default_rng(seed)
+        self._offsets = torch.arange(window, device=device)
+
+    def _batch(self, starts):
+        rows = torch.as_tensor(starts, device=self.device)[:, None] + self._offsets     # (B, T)
+        return self.latents[rows], self.actions[rows], self.torques[rows]
+
+    def train_batch(self):
+        return self._batch(self.rng.choice(self.train_starts, self.batch_size))
+
+    def val_batches(self, count: int) -> list:
+        if not len(self.val_starts):
+            return []
+        rng = np.random.default_rng(12345)
+        return [self._batch(rng.choice(self.val_starts, self.batch_size)) for _ in range(count)]
+
+
+# ----------------------------------------------------------------------------- processes
+@dataclass
+class DistributedContext:
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    def mean(self, values: dict[str, float]) -> dict[str, float]:
+        """The mean over ranks of each value (identical on every rank)."""
+        if self.world_size == 1 or not values:
+            return values
+        keys = sorted(values)
+        tensor = torch.tensor([values[k] for k in keys], dtype=torch.float64, device=self.device)
+        dist.all_reduce(tensor)
+        return {k: float(v) / self.world_size for k, v in zip(keys, tensor.tolist())}
+
+    def barrier(self) -> None:
+        if self.world_size > 1:
+            dist.barrier()
+
+
+def setup_distributed(device: str | None = None) -> DistributedContext:
+    """One process (no env), or a torchrun rank (RANK, WORLD_SIZE, LOCAL_RANK set)."""
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    use_cuda = torch.cuda.is_available() and device != "cpu"
+    if device is not None and device != "cpu" and not torch.cuda.is_available():
+        raise TrainingError(f"--device {device}: no CUDA device on this machine (use --device cpu)")
+    if world_size > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if use_cuda else "gloo")
+    if use_cuda:
+        chosen = torch.device(device) if device not in (None, "cuda") else torch.device("cuda", local_rank)
+        torch.cuda.set_device(chosen)
+    else:
+        chosen = torch.device("cpu")
+        if world_size > 1:
+            # CPU ranks share the machine: split its cores between them.
+            torch.set_num_threads(max(1, (os.cpu_count() or 1) // world_size))
+    return DistributedContext(rank, world_size, local_rank, chosen)
+
+
+# ----------------------------------------------------------------------------- the loop
+def make_objective(model: WorldModel, stage: str) -> nn.Module:
+    if stage == "autoencoder":
+        return AutoencoderObjective(model.autoencoder)
+    return DynamicsObjective(model.dynamics, model.schedule, model.cfg.dynamics)
+
+
+def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, steps: int,
+                out_dir: Path | None, ctx: DistributedContext, resume_payload: dict | None = None,
+                show_progress: bool = True) -> dict:
+    """Train `stage` of `model` in place up to `steps` optimiser steps; returns the history.
+    Writes checkpoints (and model.pt for the dynamics) to `out_dir` on rank 0 (none if None)."""
+    objective = make_objective(model, stage).to(ctx.device)
+    trainable = [p for p in objective.parameters() if p.requires_grad]
+    wrapped = objective
+    if ctx.world_size > 1:
+        device_ids = [ctx.device.index] if ctx.device.type == "cuda" else None
+        wrapped = DistributedDataParallel(objective, device_ids=device_ids)
+    optimizer = torch.optim.AdamW(trainable, lr=train_cfg.lr, betas=tuple(train_cfg.betas),
+                                  weight_decay=train_cfg.weight_decay)
+    warmup = max(1, train_cfg.warmup_steps)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda i: min(1.0, (i + 1) / warmup))
+    step, history = 0, {"step": [], "val_step": []}
+    if resume_payload is not None:
+        optimizer.load_state_dict(resume_payload["optimizer"])
+        scheduler.load_state_dict(resume_payload["scheduler"])
+        step = int(resume_payload["step"])
+        history = resume_payload.get("history", history)
+    val_batches = batches.val_batches(train_cfg.val_batches) if train_cfg.val_every else []
+    progress = ProgressBar(steps, step) if ctx.is_main and show_progress else None
+    running: dict[str, float] = {}
+    running_count = 0
+    model.train()
+    if stage == "dynamics":
+        model.autoencoder.eval()
+    while step < steps:
+        losses = wrapped(*batches.train_batch())
+        optimizer.zero_grad(set_to_none=True)
+        losses["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(trainable, train_cfg.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        step += 1
+        for key, value in losses.items():
+            running[key] = running.get(key, 0.0) + float(value.detach())
+        running_count += 1
+        last = step == steps
+        if step % train_cfg.log_every == 0 or last:
+            means = ctx.mean({k: v / running_count for k, v in running.items()})
+            history["step"].append(step)
+            for key, value in means.items():
+                history.setdefault(key, []).append(value)
+            if progress:
+                progress.update(step, means, force=last)
+            running, running_count = {}, 0
+        if val_batches and (step % train_cfg.val_every == 0 or last):
+            history["val_step"].append(step)
+            val_losses = {f"val_{k}": v for k, v in validate(objective, val_batches, model, stage).items()}
+            for key, value in val_losses.items():
+                history.setdefault(key, []).append(value)
+            if progress:
+                progress.update(step, val_losses, force=True)
+        if out_dir is not None and (step % train_cfg.checkpoint_every == 0 or last):
+            if ctx.is_main:
+                save_checkpoint(model, stage, optimizer, scheduler, step, history, train_cfg, out_dir)
+            ctx.barrier()
+    if progress:
+        progress.close()
+    model.eval()
+    return history
+
+
+@torch.no_grad()
+def validate(objective: nn.Module, val_batches: list, model: WorldModel, stage: str) -> dict[str, float]:
+    model.eval()
+    device = val_batches[0][0].device
+    totals: dict[str, float] = {}
+    # Fixed noise too, so the validation curve measures the model and not the draw.
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(2024)
+        for batch in val_batches:
+            for key, value in objective(*batch).items():
+                totals[key] = totals.get(key, 0.0) + float(value)
+    model.train()
+    if stage == "dynamics":
+        model.autoencoder.eval()
+    return {k: v / len(val_batches) for k, v in totals.items()}
+
+
+def save_checkpoint(model: WorldModel, stage: str, optimizer, scheduler, step: int, history: dict,
+                    train_cfg: TrainConfig, out_dir: Path) -> Path:
+    model.step = step
+    path = save_world_model(model, out_dir / f"{stage}.pt", stage=stage,
+                            optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
+                            history=history, train_config=dataclasses.asdict(train_cfg))
+    if stage == "dynamics":
+        save_world_model(model, out_dir / "model.pt", stage="world_model")
+    try:
+        plot_learning_curves(history, out_dir / f"{stage}_curves.png", f"{model.cfg.name}: {stage}")
+    except Exception as exc:  # a plotting problem must never cost a checkpoint
+        log(f"warning: learning curves not written: {exc}")
+    return path
+
+
+# ----------------------------------------------------------------------------- entry point
+@torch.no_grad()
+def encode_all(model: WorldModel, frames: np.ndarray, device: torch.device, batch: int = 256) -> torch.Tensor:
+    """Every frame (N, H, W, 3) uint8 → latents (N, C, h, w) with the frozen encoder."""
+    model.autoencoder.eval()
+    out = []
+    for i in range(0, len(frames), batch):
+        images = torch.from_numpy(frames_to_tensor_layout(frames[i:i + batch])).to(device)
+        out.append(model.autoencoder.encode(images))
+    return torch.cat(out) if out else torch.zeros(0)
+
+
+def _autoencoder_state(payload: dict) -> dict:
+    prefix = "autoencoder."
+    return {k[len(prefix):]: v for k, v in payload["state_dict"].items() if k.startswith(prefix)}
+
+
+def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Path | str | None = None,
+                 steps: int | None = None, resume: Path | str | None = None,
+                 autoencoder: Path | str | None = None, batch_size: int | None = None,
+                 torque_head: bool = True, cache_dir: Path | str | None = None,
+                 device: str | None = None, show_progress: bool = True) -> Path:
+    """Everything `hapticworld train` does; returns the checkpoint written."""
+    if stage not in STAGES:
+        raise TrainingError(f"unknown stage {stage!r} (stages: {', '.join(STAGES)})")
+    out_dir = Path(out_dir) if out_dir is not None else Path("runs") / "model" / cfg.name
+    ctx = setup_distributed(device)
+    resume_payload = None
+    if resume is not None:
+        resume_payload = read_checkpoint(resume)
+        if resume_payload.get("stage") != stage:
+            raise TrainingError(f"--resume {resume}: a {resume_payload.get('stage', 'world_model')} file, "
+                                f"not a {stage} checkpoint (use {out_dir / (stage + '.pt')})")
+        cfg = ModelConfig.from_dict(resume_payload["config"])  # a resumed run keeps its shapes
+    elif stage == "dynamics" and not torque_head:
+        cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, torque_head=False))
+    ae_payload = ae_path = None
+    if stage == "dynamics" and resume_payload is None:
+        ae_path = Path(autoencoder) if autoencoder is not None else out_dir / "autoencoder.pt"
+        ae_payload = read_checkpoint(ae_path, hint=f"train stage 1 first: hapticworld train autoencoder "
+                                                   f"--config {cfg.name} --data {data_dir} --out {out_dir}")
+        cfg = with_autoencoder_of(cfg, ModelConfig.from_dict(ae_payload["config"]), ae_path)
+    train_cfg = cfg.train_autoencoder if stage == "autoencoder" else cfg.train_dynamics
+    if batch_size:
+        train_cfg = dataclasses.replace(train_cfg, batch_size=batch_size)
+    steps = steps or train_cfg.steps
+
+    # Rank 0 builds the cache first so that ranks never write it at once.
+    dataset = None
+    if ctx.is_main:
+        dataset = PlayDataset.from_directory(data_dir, cfg.data, cfg.image_size, cache_dir,
+                                             log=log if show_progress else None)
+    ctx.barrier()
+    if dataset is None:
+        dataset = PlayDataset.from_directory(data_dir, cfg.data, cfg.image_size, cache_dir)
+    if ctx.is_main:
+        log(f"{cfg.name} {stage}: {dataset}")
+
+    torch.manual_seed(cfg.seed)  # the same initial weights on every rank (DDP broadcasts anyway)
+    model = WorldModel(cfg)
+    if resume_payload is not None:
+        model.load_state_dict(resume_payload["state_dict"])
+        if resume_payload.get("data_fingerprint") != dataset.fingerprint and ctx.is_main:
+            log(f"warning: {resume} was trained on other data (fingerprint "
+                f"{resume_payload.get('data_fingerprint', '?')[:12]}, this data {dataset.fingerprint[:12]})")
+    else:
+        model.norm.set(dataset.normalisation().as_dict())
+    model.data_fingerprint = dataset.fingerprint
+    model.to(ctx.device)
+    seed = cfg.seed + 1000 * ctx.rank + 7919 * (int(resume_payload["step"]) if resume_payload else 0)
+    torch.manual_seed(seed)  # per-rank noise; the weights are already built
+
+    if stage == "autoencoder":
+        batches = FrameBatches(dataset.frames, dataset.rows("train"), dataset.rows("val"),
+                               train_cfg.batch_size, ctx.device, seed)
+    else:
+        if ae_payload is not None:
+            model.autoencoder.load_state_dict(_autoencoder_state(ae_payload))
+            if ae_payload.get("data_fingerprint") != dataset.fingerprint and ctx.is_main:
+                log(f"note: the autoencoder {ae_path} was trained on other data than this run's")
+        model.autoencoder.requires_grad_(False)
+        latents = encode_all(model, dataset.frames, ctx.device)
+        set_initial_context(model, dataset, latents)
+        norm = model.norm
+        actions = norm.actions(torch.from_numpy(dataset.actions).to(ctx.device))
+        torques = norm.torques(torch.from_numpy(dataset.torques).to(ctx.device))
+        batches = WindowBatches(latents, actions, torques, dataset.window_starts("train", cfg.window),
+                                dataset.window_starts("val", cfg.window), cfg.window,
+                                train_cfg.batch_size, ctx.device, seed)
+
+    started = time.monotonic()
+    train_stage(model, stage, batches, train_cfg, steps, out_dir, ctx, resume_payload, show_progress)
+    if ctx.is_main and show_progress:
+        log(f"{stage}: {steps} steps in {time.monotonic() - started:.0f} s → {out_dir / (stage + '.pt')}"
+            + (f" and {out_dir / 'model.pt'}" if stage == "dynamics" else ""))
+    ctx.barrier()
+    return out_dir / f"{stage}.pt"
+
+
+def with_autoencoder_of(cfg: ModelConfig, ae_cfg: ModelConfig, ae_path: Path) -> ModelConfig:
+    """The stage-2 config: the dynamics and training of `cfg`, the autoencoder (and noise
+    schedule) the stage-1 checkpoint was trained with — its shapes come with its weights."""
+    if ae_cfg.autoencoder == cfg.autoencoder and ae_cfg.schedule == cfg.schedule:
+        return cfg
+    merged = dataclasses.replace(cfg, autoencoder=ae_cfg.autoencoder, schedule=ae_cfg.schedule)
+    try:
+        merged.validate()
+    except ValueError as exc:
+        raise TrainingError(f"{ae_path} holds an autoencoder (config {ae_cfg.name!r}) that does not fit the "
+                            f"dynamics of --config {cfg.name!r}: {exc}") from None
+    log(f"note: using the autoencoder shapes stored in {ae_path} (they differ from the {cfg.name!r} preset's)")
+    return merged
+
+
+def set_initial_context(model: WorldModel, dataset: PlayDataset, latents: torch.Tensor) -> None:
+    """The first W-1 steps of the first training episode long enough: where a predictor
+    starts when it is given no episode."""
+    context = model.cfg.window - 1
+    names = dataset.train_names or dataset.names
+    for name in names:
+        k = dataset.episode_index(name)
+        if dataset.lengths[k] >= context:
+            rows = slice(int(dataset.starts[k]), int(dataset.starts[k]) + context)
+            model.initial_latents.copy_(latents[rows])
+            model.initial_actions.copy_(torch.from_numpy(dataset.actions[rows]))
+            return
+
+
+__all__ = ["AutoencoderObjective", "DistributedContext", "DynamicsObjective", "FrameBatches",
+           "ModelFileError", "STAGES", "TrainingError", "WindowBatches", "encode_all",
+           "model_payload", "run_training", "setup_distributed", "train_stage"]

@@ -1,0 +1,83 @@
+"""`hapticworld train` and `hapticworld eval` end to end on a few small episodes, and the
+errors that name what to fix."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+
+from hw_core.model import evaluate as evaluate_module
+from tests.test_model_data import micro_config, write_play_directory
+from tools import model_cli
+
+
+def run(argv) -> int:
+    parser = argparse.ArgumentParser(prog="hapticworld")
+    sub = parser.add_subparsers(dest="command", required=True)
+    model_cli.register(sub)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    data = write_play_directory(root / "play", count=3, seconds=7.0)
+    config = root / "micro.json"
+    config.write_text(json.dumps(micro_config().to_dict()))
+    return root, data, config
+
+
+def test_train_both_stages_resume_and_eval(workspace, capsys):
+    root, data, config = workspace
+    out, cache = root / "out", root / "cache"
+    common = ["--config", str(config), "--data", str(data), "--out", str(out), "--cache-dir", str(cache)]
+    assert run(["train", "autoencoder", *common, "--steps", "4"]) == 0
+    assert (out / "autoencoder.pt").exists() and (out / "autoencoder_curves.png").exists()
+    assert run(["train", "dynamics", *common, "--steps", "4"]) == 0
+    for name in ("dynamics.pt", "model.pt", "dynamics_curves.png"):
+        assert (out / name).exists(), name
+    assert "dynamics" in capsys.readouterr().err  # the progress bar and summary go to stderr
+
+    assert run(["train", "dynamics", *common, "--steps", "6", "--resume", str(out / "dynamics.pt")]) == 0
+    from hw_core.model.world_model import read_checkpoint
+
+    checkpoint = read_checkpoint(out / "dynamics.pt")
+    assert checkpoint["step"] == 6 and "optimizer" in checkpoint and checkpoint["normalisation"]
+    assert "optimizer" not in read_checkpoint(out / "model.pt")  # the inference file stays small
+
+    capsys.readouterr()
+    assert run(["eval", str(data), "--model", str(out / "model.pt"), "--json", "--out", str(root / "eval"),
+                "--cache-dir", str(cache)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["model_step"] == 6 and result["data_matches_training"]
+    assert set(result["psnr_db"]) == {"1", "10", "50"} and result["psnr_db"]["1"] > 0
+    assert result["torque_rmse_nm"] > 0 and len(result["torque_nrmse_per_joint_pct"]) == 8
+    assert any((root / "eval").glob("torque_*.png"))
+
+    assert run(["eval", str(data), "--model", str(out / "model.pt"), "--out", str(root / "eval"),
+                "--cache-dir", str(cache)]) == 0
+    table = capsys.readouterr().out
+    assert "torque RMSE" in table and "frame PSNR at 50 steps" in table
+
+
+def test_errors_name_what_to_fix(workspace, tmp_path, capsys, monkeypatch):
+    root, data, config = workspace
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert run(["train", "autoencoder", "--config", str(config), "--data", str(empty)]) == 2
+    assert f"no episodes (*.mcap) in {empty}" in capsys.readouterr().err
+    assert run(["train", "autoencoder", "--config", "tinny", "--data", str(data)]) == 2
+    assert "unknown model config 'tinny'" in capsys.readouterr().err
+    # Stage 2 without a stage-1 checkpoint says how to make one.
+    assert run(["train", "dynamics", "--config", str(config), "--data", str(data), "--out", str(tmp_path / "o"),
+                "--cache-dir", str(root / "cache")]) == 2
+    err = capsys.readouterr().err
+    assert "autoencoder.pt does not exist" in err and "hapticworld train autoencoder" in err
+    # eval without --model falls back to the shipped model, and says how to make it if missing.
+    monkeypatch.setattr(evaluate_module, "DEFAULT_MODEL", tmp_path / "models" / "tiny" / "model.pt")
+    assert run(["eval", str(data), "--cache-dir", str(root / "cache")]) == 2
+    err = capsys.readouterr().err
+    assert "models/tiny/model.pt does not exist" in err and "hapticworld train" in err

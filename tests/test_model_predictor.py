@@ -1,0 +1,72 @@
+"""The `learned` predictor backend: one world step per call, JPEG frame and torques in N·m."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from hw_core.model.bench import fill_zero_branches
+from hw_core.model.world_model import WorldModel, save_world_model
+from hw_core.predictors.base import PredictorError
+from hw_core.predictors.learned import LearnedPredictor
+from tests.test_model_data import micro_config, render, write_play_episode
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory):
+    torch.manual_seed(0)
+    model = fill_zero_branches(WorldModel(micro_config()))
+    model.norm.set({"action_mean": np.zeros(8), "action_std": np.ones(8),
+                    "tau_mean": np.linspace(-1, 1, 8), "tau_std": np.full(8, 0.5)})
+    return save_world_model(model, tmp_path_factory.mktemp("model") / "model.pt")
+
+
+def test_step_gives_a_jpeg_frame_and_torques(model_file, tmp_path):
+    episode = write_play_episode(tmp_path / "context.mcap", seconds=1.0)
+    predictor = LearnedPredictor(model_file, context_episode=episode)
+    assert predictor.name == "learned" and "model.pt" in predictor.model_id
+    outputs = [predictor.step(np.full(8, 0.1 * k)) for k in range(4)]
+    for out in outputs:
+        assert out.frame_format == "jpeg" and (out.width, out.height) == (32, 32)
+        frame = cv2.imdecode(np.frombuffer(out.frame, np.uint8), cv2.IMREAD_COLOR)
+        assert frame.shape == (32, 32, 3)
+        assert out.tau.shape == (8,) and np.all(np.isfinite(out.tau))
+    # reset() goes back to the episode start with the same noise: the same predictions again.
+    predictor.reset()
+    again = [predictor.step(np.full(8, 0.1 * k)) for k in range(4)]
+    for a, b in zip(outputs, again):
+        assert a.frame == b.frame
+        np.testing.assert_array_equal(a.tau, b.tau)
+
+
+def test_live_frame_context_and_bad_commands(model_file):
+    predictor = LearnedPredictor(model_file)  # starts from the model's stored context
+    predictor.step(np.zeros(8))
+    ok, jpeg = cv2.imencode(".jpg", render(np.zeros(8), 64))
+    predictor.set_context_frame(jpeg.tobytes(), np.zeros(8))
+    first = predictor.step(np.zeros(8))
+    predictor.reset()
+    assert predictor.step(np.zeros(8)).frame == first.frame
+    # A command of the wrong shape or with NaN is counted and the last good one is used.
+    out = predictor.step(np.array([np.nan] * 8))
+    assert predictor.rejected_actions == 1 and np.all(np.isfinite(out.tau))
+    predictor.step(np.zeros(3))
+    assert predictor.rejected_actions == 2
+
+
+def test_vision_only_model_gives_zero_torque(tmp_path):
+    model = WorldModel(micro_config(torque_head=False))
+    predictor = LearnedPredictor(save_world_model(model, tmp_path / "plain.pt"))
+    np.testing.assert_array_equal(predictor.step(np.zeros(8)).tau, np.zeros(8))
+
+
+def test_clear_errors(tmp_path, model_file):
+    with pytest.raises(PredictorError, match=r"nowhere/model\.pt does not exist"):
+        LearnedPredictor(tmp_path / "nowhere" / "model.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a model")
+    with pytest.raises(PredictorError, match="junk.pt"):
+        LearnedPredictor(tmp_path / "junk.pt")
+    with pytest.raises(PredictorError, match="context episode .* does not exist"):
+        LearnedPredictor(model_file, context_episode=tmp_path / "missing.mcap")

@@ -1,0 +1,130 @@
+"""Shapes and parameter counts of the world model's configs (`iws` is built on a CPU too)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from hw_core.model.bench import fill_zero_branches
+from hw_core.model.config import ModelConfigError, ModelConfig, get_config, iws, tiny
+from hw_core.model.schedule import NoiseSchedule
+from hw_core.model.world_model import WorldModel
+
+
+def window_inputs(cfg, batch: int, frames: int):
+    size, channels = cfg.dynamics.latent_size, cfg.dynamics.latent_channels
+    x = torch.randn(batch, frames, channels, size, size)
+    t = torch.full((batch, frames), cfg.dynamics.context_noise_level)
+    s = t.clone()
+    t[:, -1], s[:, -1] = cfg.schedule.timesteps - 1, 0
+    return x, t, s, torch.randn(batch, frames, 8)
+
+
+def test_tiny_shapes_and_counts():
+    cfg = tiny()
+    model = WorldModel(cfg).eval()
+    counts = model.parameter_counts()
+    assert counts["total"] == sum(p.numel() for p in model.parameters())
+    assert counts["total"] == counts["encoder"] + counts["decoder"] + counts["dynamics"] + counts["torque_head"]
+    assert counts["total"] < 5_000_000  # a CPU model
+    assert 0 < counts["torque_head"] < 0.02 * counts["total"]
+    with torch.no_grad():
+        images = torch.rand(2, 3, 64, 64) * 2 - 1
+        latents = model.autoencoder.encode(images)
+        assert latents.shape == (2, 4, 16, 16)
+        torch.testing.assert_close(latents.norm(dim=1), torch.ones(2, 16, 16))  # unit length per location
+        assert model.autoencoder.decode(latents).shape == (2, 3, 64, 64)
+        v, tau = model.dynamics(*window_inputs(cfg, batch=2, frames=cfg.window))
+    # tiny's up path mixes no frames and runs on the newest frame only; torques for all frames.
+    assert not cfg.dynamics.up_temporal_attention
+    assert v.shape == (2, 1, 4, 16, 16)
+    assert tau.shape == (2, 10, 8)
+
+
+def test_iws_builds_on_a_cpu_with_the_published_sizes():
+    cfg = iws()
+    model = WorldModel(cfg)
+    counts = model.parameter_counts()
+    # Facts file: ~34 M in all, decoder ~27.6 M, dynamics ~5.8 M, encoder ~700, head 181 K (~0.5 %).
+    assert 30e6 < counts["total"] < 38e6
+    assert 25e6 < counts["decoder"] < 30e6
+    assert 5.3e6 < counts["dynamics"] < 6.3e6
+    assert counts["encoder"] < 1000
+    assert 150e3 < counts["torque_head"] < 220e3
+    assert 0.003 < counts["torque_head"] / counts["total"] < 0.008
+    widths = [cfg.dynamics.dim * m for m in cfg.dynamics.mult]
+    assert widths == [64, 128]
+    with torch.no_grad():
+        # Two frames are enough to check the shapes (ten would only take longer).
+        v, tau = model.dynamics.eval()(*window_inputs(cfg, batch=1, frames=2))
+        assert v.shape == (1, 2, 4, 32, 32) and tau.shape == (1, 2, 8)
+        latent = model.autoencoder.encode(torch.zeros(1, 3, 128, 128))
+        assert latent.shape == (1, 4, 32, 32)
+        t = torch.tensor([999])
+        out = model.autoencoder.decoder.eval()(torch.randn(1, 3, 128, 128), t, torch.tensor([0]), latent)
+        assert out.shape == (1, 3, 128, 128)
+
+
+def test_vision_only_variant_has_no_head():
+    cfg = tiny()
+    plain_cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, torque_head=False))
+    with_head, plain = WorldModel(cfg), WorldModel(plain_cfg)
+    assert plain.dynamics.torque_head is None and not plain.has_torque_head
+    assert plain.parameter_counts()["total"] == with_head.parameter_counts()["total"] - with_head.parameter_counts()["torque_head"]
+    with torch.no_grad():
+        v, tau = plain.dynamics.eval()(*window_inputs(cfg, batch=1, frames=3))
+    assert tau is None and v.shape == (1, 1, 4, 16, 16)
+
+
+def test_dynamics_is_causal_in_time():
+    """Frame j's output depends on frames ≤ j only: changing the last frame changes nothing before it."""
+    cfg = tiny()
+    # With temporal attention in the up path too, so that v̂ comes out for every frame.
+    cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, up_temporal_attention=True))
+    torch.manual_seed(0)
+    dynamics = fill_zero_branches(WorldModel(cfg).dynamics).eval()
+    x, t, s, a = window_inputs(cfg, batch=1, frames=4)
+    with torch.no_grad():
+        v1, tau1 = dynamics(x, t, s, a)
+        x2, a2 = x.clone(), a.clone()
+        x2[:, -1] += 1.0
+        a2[:, -1] += 1.0
+        v2, tau2 = dynamics(x2, t, s, a2)
+    torch.testing.assert_close(v1[:, :-1], v2[:, :-1], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(tau1[:, :-1], tau2[:, :-1], rtol=1e-4, atol=1e-5)
+    assert not torch.allclose(v1[:, -1], v2[:, -1])
+
+
+def test_schedule_and_consistency_map():
+    schedule = NoiseSchedule(tiny().schedule)
+    ab = schedule.alpha_bar
+    assert ab[0] == 1.0 and ab[-1] == 0.0 and torch.all(ab[1:] <= ab[:-1])
+    assert schedule.grid(3) == [999, 666, 333, 0] and schedule.grid(1) == [999, 0]
+    x0 = torch.randn(2, 4, 8, 8)
+    eps = torch.randn_like(x0)
+    t = torch.tensor([999, 500])
+    x_t = schedule.q_sample(x0, t, eps)
+    sa, so = ab[t].sqrt().view(2, 1, 1, 1), (1 - ab[t]).sqrt().view(2, 1, 1, 1)
+    v = sa * eps - so * x0  # the true v: a map to s = 0 must land exactly on x0
+    torch.testing.assert_close(schedule.x0_from_v(x_t, t, v), x0, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(schedule.consistency(x_t, t, torch.tensor([0, 0]), v), x0, rtol=1e-4, atol=1e-4)
+    # s = t would be the identity (context frames are never mapped, but the formula says so).
+    torch.testing.assert_close(schedule.consistency(x_t, t, t, v), x_t)
+    tt, ss = schedule.sample_pairs(3, 100)
+    assert torch.all(tt > ss) and set(tt.tolist()) <= {999, 666, 333}
+
+
+def test_configs_round_trip_and_name_errors(tmp_path):
+    cfg = tiny()
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    path = tmp_path / "c.json"
+    import json
+
+    path.write_text(json.dumps(iws().to_dict()))
+    assert get_config(str(path)) == iws()
+    with pytest.raises(ModelConfigError, match="unknown model config 'tinny'.*tiny, iws"):
+        get_config("tinny")
+    with pytest.raises(ModelConfigError, match="latent_size"):
+        dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, latent_size=8)).validate()

@@ -1,0 +1,134 @@
+"""Training behaviour: the torque head reads the middle of the dynamics, a few steps on a
+fixed synthetic batch lower both losses, and a saved model predicts exactly what it did."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from hw_core.model.bench import fill_zero_branches
+from hw_core.model.rollout import WorldModelRunner
+from hw_core.model.train import AutoencoderObjective, DynamicsObjective
+from hw_core.model.world_model import WorldModel, load_world_model, save_world_model
+from tests.test_model_data import micro_config
+
+
+def synthetic_window(cfg, batch: int = 4, seed: int = 0):
+    """Latents, normalised actions and torques of a window, with torques that depend on the
+    latents and the actions (so there is something to learn)."""
+    g = torch.Generator().manual_seed(seed)
+    frames, size = cfg.window, cfg.dynamics.latent_size
+    latents = torch.nn.functional.normalize(torch.randn(batch, frames, 4, size, size, generator=g), dim=2)
+    actions = torch.randn(batch, frames, 8, generator=g)
+    torques = 0.5 * actions + latents.mean(dim=(3, 4)).repeat(1, 1, 2)
+    return latents, actions, torques
+
+
+def test_torque_head_reads_the_middle_of_the_dynamics():
+    cfg = micro_config()
+    torch.manual_seed(0)
+    model = fill_zero_branches(WorldModel(cfg))  # no zero-initialised branch blocks the gradient
+    latents, actions, torques = synthetic_window(cfg)
+    b, frames = latents.shape[:2]
+    t = torch.full((b, frames), 15)
+    _, tau = model.dynamics(latents, t, t, actions)
+    torch.nn.functional.mse_loss(tau, torques).backward()
+    dyn = model.dynamics
+
+    def grad_norm(module):
+        return sum(float(p.grad.abs().sum()) for p in module.parameters() if p.grad is not None)
+
+    assert grad_norm(dyn.torque_head) > 0
+    # The torque loss reaches the trunk below the head: input, down path, middle, embeddings …
+    for part in (dyn.input, dyn.down[0], dyn.down[-1], dyn.middle, dyn.noise_embedding, dyn.action_embedding):
+        assert grad_norm(part) > 0, part
+    # … and nothing after the middle: the head reads mid-stack features, not the output.
+    for part in (*dyn.up, dyn.out, dyn.out_norm):
+        assert grad_norm(part) == 0, part
+
+
+def overfit(objective, params, batch, steps: int, lr: float):
+    """Train on one fixed batch with fixed noise; losses per step (dict of lists)."""
+    optimizer = torch.optim.AdamW(params, lr=lr)
+    history = {}
+    for _ in range(steps):
+        torch.manual_seed(0)  # the same noise every step: only the weights change
+        losses = objective(*batch)
+        optimizer.zero_grad()
+        losses["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        optimizer.step()
+        for key, value in losses.items():
+            history.setdefault(key, []).append(float(value.detach()))
+    return history
+
+
+def test_a_few_steps_lower_both_dynamics_losses():
+    cfg = micro_config()
+    torch.manual_seed(0)
+    model = WorldModel(cfg)
+    objective = DynamicsObjective(model.dynamics, model.schedule, cfg.dynamics)
+    history = overfit(objective, list(model.dynamics.parameters()), synthetic_window(cfg), steps=40, lr=3e-3)
+    for key in ("dyn", "tau"):
+        first, last = np.mean(history[key][:3]), np.mean(history[key][-3:])
+        assert last < 0.7 * first, (key, first, last)
+
+
+def test_a_few_steps_lower_the_autoencoder_loss():
+    cfg = micro_config()
+    torch.manual_seed(0)
+    model = WorldModel(cfg)
+    objective = AutoencoderObjective(model.autoencoder)
+    x = torch.linspace(-1, 1, 32)
+    images = torch.stack([torch.stack([x[None, :].expand(32, 32), x[:, None].expand(32, 32),
+                                       torch.full((32, 32), 0.3 * k - 0.5)]) for k in range(4)])
+    history = overfit(objective, list(model.autoencoder.parameters()), (images,), steps=30, lr=3e-3)
+    assert np.mean(history["loss"][-3:]) < 0.7 * np.mean(history["loss"][:3])
+
+
+def test_vision_only_variant_trains_without_torque_loss():
+    cfg = micro_config(torque_head=False)
+    model = WorldModel(cfg)
+    losses = DynamicsObjective(model.dynamics, model.schedule, cfg.dynamics)(*synthetic_window(cfg))
+    assert "tau" not in losses and torch.equal(losses["loss"], losses["dyn"])
+
+
+def test_save_load_gives_identical_predictions(tmp_path):
+    cfg = micro_config()
+    torch.manual_seed(3)
+    model = fill_zero_branches(WorldModel(cfg), seed=3).eval()
+    model.norm.set({"action_mean": np.full(8, 0.1), "action_std": np.full(8, 0.5),
+                    "tau_mean": np.arange(8) * 0.1, "tau_std": np.full(8, 2.0)})
+    model.initial_latents.copy_(torch.nn.functional.normalize(torch.randn_like(model.initial_latents), dim=1))
+    model.data_fingerprint, model.step = "abc123", 7
+    path = save_world_model(model, tmp_path / "model.pt")
+    loaded = load_world_model(path)
+    assert loaded.data_fingerprint == "abc123" and loaded.step == 7 and loaded.cfg == cfg
+
+    actions = np.random.default_rng(0).normal(0, 0.3, (5, 8))
+    runs = []
+    for m in (model, loaded):
+        runner = WorldModelRunner(m)
+        runs.append([runner.step_frame(a) for a in actions])
+    for (frame_a, tau_a), (frame_b, tau_b) in zip(*runs):
+        np.testing.assert_array_equal(frame_a, frame_b)
+        np.testing.assert_array_equal(tau_a, tau_b)
+    # Torques come out in N·m: de-normalised with the stored statistics.
+    assert runs[0][0][1].shape == (8,) and np.all(np.isfinite(runs[0][0][1]))
+
+
+def test_stage_two_takes_the_autoencoder_shapes_of_its_checkpoint(tmp_path):
+    import dataclasses
+
+    import pytest
+
+    from hw_core.model.train import TrainingError, with_autoencoder_of
+
+    cfg = micro_config()
+    other = dataclasses.replace(cfg, autoencoder=dataclasses.replace(cfg.autoencoder, decoder_channels=16))
+    merged = with_autoencoder_of(cfg, other, tmp_path / "autoencoder.pt")
+    assert merged.autoencoder == other.autoencoder and merged.dynamics == cfg.dynamics
+    # An autoencoder whose latents do not fit the dynamics is refused, naming the file.
+    wrong = dataclasses.replace(cfg, autoencoder=dataclasses.replace(cfg.autoencoder, image_size=64))
+    with pytest.raises(TrainingError, match="autoencoder.pt"):
+        with_autoencoder_of(cfg, wrong, tmp_path / "autoencoder.pt")

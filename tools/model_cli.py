@@ -1,0 +1,80 @@
+"""`hapticworld train …` and `hapticworld eval …`: the world model's training and evaluation.
+
+    hapticworld train autoencoder --config tiny --data DIR [--out DIR] [--steps N] [--resume CKPT]
+    hapticworld train dynamics    --config tiny --data DIR [--autoencoder CKPT] [--no-torque-head]
+    hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes val|all]
+
+Several GPUs (or CPU processes): `torchrun --nproc-per-node N -m tools.cli train dynamics …`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def _error(message: str) -> int:
+    print(f"error: {message}", file=sys.stderr)
+    return 2
+
+
+def cmd_train(args) -> int:
+    from hw_core.model.config import ModelConfigError, get_config
+    from hw_core.model.dataset import DatasetError
+    from hw_core.model.train import TrainingError, run_training
+    from hw_core.model.world_model import ModelFileError
+
+    try:
+        cfg = get_config(args.config)
+        run_training(args.stage, cfg, args.data, out_dir=args.out, steps=args.steps, resume=args.resume,
+                     autoencoder=args.autoencoder, batch_size=args.batch_size,
+                     torque_head=not args.no_torque_head, cache_dir=args.cache_dir, device=args.device)
+    except (ModelConfigError, DatasetError, TrainingError, ModelFileError) as exc:
+        return _error(str(exc))
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from hw_core.model.dataset import DatasetError
+    from hw_core.model.evaluate import EvaluationError, evaluate, format_report
+    from hw_core.model.world_model import ModelFileError
+
+    log = None if args.json else (lambda message: print(message, file=sys.stderr, flush=True))
+    try:
+        result = evaluate(args.data, args.model, episodes=args.episodes, out_dir=args.out,
+                          cache_dir=args.cache_dir, segment=args.segment, max_episodes=args.max_episodes, log=log)
+    except (DatasetError, EvaluationError, ModelFileError) as exc:
+        return _error(str(exc))
+    print(json.dumps(result) if args.json else format_report(result))
+    return 0
+
+
+def register(sub) -> None:
+    train = sub.add_parser("train", help="train the world model: stage 1 autoencoder, stage 2 dynamics + torque head")
+    train.add_argument("stage", choices=("autoencoder", "dynamics"))
+    train.add_argument("--config", default="tiny", help="tiny, iws, or a .json model config (default tiny)")
+    train.add_argument("--data", required=True, type=Path, metavar="DIR", help="folder of play episodes (*.mcap)")
+    train.add_argument("--out", type=Path, metavar="DIR", help="where checkpoints go (default runs/model/<config>)")
+    train.add_argument("--steps", type=int, metavar="N", help="optimiser steps in all (default: the config's)")
+    train.add_argument("--resume", type=Path, metavar="CKPT", help="continue from <out>/<stage>.pt")
+    train.add_argument("--autoencoder", type=Path, metavar="CKPT",
+                       help="stage-1 checkpoint for the dynamics (default <out>/autoencoder.pt)")
+    train.add_argument("--no-torque-head", action="store_true", help="train the vision-only variant")
+    train.add_argument("--batch-size", type=int, metavar="B")
+    train.add_argument("--device", help="cpu, cuda or cuda:N (default: the GPU if there is one)")
+    train.add_argument("--cache-dir", type=Path, metavar="DIR",
+                       help="dataset cache (default $HAPTICWORLD_CACHE or ~/.cache/hapticworld)")
+    train.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser("eval", help="torque RMSE and open-loop frame PSNR of a world model on held-out episodes")
+    ev.add_argument("data", type=Path, metavar="DIR", help="folder of play episodes (*.mcap)")
+    ev.add_argument("--model", type=Path, metavar="M", help="model file (default models/tiny/model.pt)")
+    ev.add_argument("--json", action="store_true", help="print one JSON object")
+    ev.add_argument("--out", type=Path, metavar="DIR", help="where plots go (default runs/eval)")
+    ev.add_argument("--episodes", choices=("val", "all"), default="val",
+                    help="the held-out split of DIR (default) or every episode in it")
+    ev.add_argument("--segment", type=int, metavar="N", help="open-loop rollout length (default 50)")
+    ev.add_argument("--max-episodes", type=int, metavar="N")
+    ev.add_argument("--cache-dir", type=Path, metavar="DIR")
+    ev.set_defaults(func=cmd_eval)
