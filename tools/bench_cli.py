@@ -34,6 +34,13 @@ def cmd_latency(args) -> int:
     return 0
 
 
+def cmd_model(args) -> int:
+    from hw_core.model.bench import bench_model
+
+    print_report("model", bench_model(tiny_steps=args.steps, include_iws=not args.tiny_only), args.json)
+    return 0
+
+
 def cmd_sim(args) -> int:
     from hw_core.sim.bench import bench_sim
 
@@ -62,6 +69,11 @@ def register(sub) -> None:
     sim.add_argument("--episodes", type=int, default=3, help="episodes actually generated (then extrapolated to 100)")
     sim.add_argument("--json", action="store_true", help="print one JSON object")
     sim.set_defaults(func=cmd_sim)
+    mod = bench.add_parser("model", help="world-model step latency (tiny, iws), parameters, training samples/s")
+    mod.add_argument("--steps", type=int, default=100, help="timed tiny steps")
+    mod.add_argument("--tiny-only", action="store_true", help="skip the iws config")
+    mod.add_argument("--json", action="store_true", help="print one JSON object")
+    mod.set_defaults(func=cmd_model)
     lat = bench.add_parser("latency", help="leader command → torque on the wire, inference local and remote (netns)")
     lat.add_argument("--duration", type=float, default=15.0, metavar="S")
     lat.add_argument("--local-only", action="store_true", help="skip the two-host run (needs root for ip netns)")
