@@ -9,7 +9,7 @@ import json
 import pytest
 
 from hw_core.model import evaluate as evaluate_module
-from tests.test_model_data import micro_config, write_play_directory
+from tests.test_model_data import micro_config, one_torch_thread, write_play_directory  # noqa: F401 (fixture)
 from tools import model_cli
 
 

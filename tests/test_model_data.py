@@ -21,6 +21,18 @@ from hw_core.model.dataset import DatasetError, PlayDataset, list_episodes, spli
 T0_NS = 1_700_000_000_000_000_000
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    """The model tests' tensors are small: one torch thread is faster than two that wait for
+    each other whenever another process holds a core. Restored afterwards."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 # ----------------------------------------------------------------------------- helpers
 def micro_config(window: int = 4, torque_head: bool = True) -> ModelConfig:
     """A model small enough for a test to train in seconds: 32×32 frames, 8×8 latents."""

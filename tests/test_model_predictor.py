@@ -11,7 +11,9 @@ from hw_core.model.bench import fill_zero_branches
 from hw_core.model.world_model import WorldModel, save_world_model
 from hw_core.predictors.base import PredictorError
 from hw_core.predictors.learned import LearnedPredictor
-from tests.test_model_data import micro_config, render, write_play_episode
+from tests.test_model_data import (  # noqa: F401 (one_torch_thread is a fixture)
+    micro_config, one_torch_thread, render, write_play_episode,
+)
 
 
 @pytest.fixture(scope="module")
@@ -70,3 +72,13 @@ def test_clear_errors(tmp_path, model_file):
         LearnedPredictor(tmp_path / "junk.pt")
     with pytest.raises(PredictorError, match="context episode .* does not exist"):
         LearnedPredictor(model_file, context_episode=tmp_path / "missing.mcap")
+
+
+def test_benchmark_times_the_predictor_path_with_and_without_head():
+    from hw_core.model.bench import build_benchmark_model, step_latency
+
+    cfg = micro_config()
+    times, head_s, threads, plain = step_latency(cfg, steps=3, warmup=1, model=build_benchmark_model(cfg),
+                                                 compare_vision_only=True)
+    assert len(times) == 3 and len(plain) == 3 and threads >= 1
+    assert 0 < head_s < float(np.median(times))

@@ -11,6 +11,7 @@ from hw_core.model.bench import fill_zero_branches
 from hw_core.model.config import ModelConfigError, ModelConfig, get_config, iws, tiny
 from hw_core.model.schedule import NoiseSchedule
 from hw_core.model.world_model import WorldModel
+from tests.test_model_data import one_torch_thread  # noqa: F401 (fixture)
 
 
 def window_inputs(cfg, batch: int, frames: int):

@@ -10,7 +10,7 @@ from hw_core.model.bench import fill_zero_branches
 from hw_core.model.rollout import WorldModelRunner
 from hw_core.model.train import AutoencoderObjective, DynamicsObjective
 from hw_core.model.world_model import WorldModel, load_world_model, save_world_model
-from tests.test_model_data import micro_config
+from tests.test_model_data import micro_config, one_torch_thread  # noqa: F401 (fixture)
 
 
 def synthetic_window(cfg, batch: int = 4, seed: int = 0):

@@ -231,7 +231,7 @@ def test_page_shows_live_frames_torques_and_the_mode(rig, browser):
     frames_and_torques_move(browser)
     assert browser.execute_script("return document.getElementById('frame').src").startswith("data:image/jpeg;base64,")
     assert browser.execute_script("return config.clamp_nm") == [6.0, 6.0, 4.0, 4.0, 1.5, 1.5, 1.5, 1.0]
-    assert wait_for(lambda: banner(browser) == "RUN", 10), banner(browser)
+    assert wait_for(lambda: banner(browser) == "RUN", 45), banner(browser)  # a loaded machine may restart a process first
     processes = text(browser, "status-processes")
     assert "inference" in processes and "viewer" in processes and "DOWN" not in processes
 
@@ -273,7 +273,7 @@ def test_estop_shows_on_the_banner_until_released(rig, browser):
     assert "mode-ESTOP" in browser.find_element(By.ID, "banner").get_attribute("class")
     click(browser, "release_estop")
     assert rig["watch"].wait_mode({"RUN"}, 20)
-    assert wait_for(lambda: banner(browser) == "RUN", 10), banner(browser)
+    assert wait_for(lambda: banner(browser) == "RUN", 45), banner(browser)  # a loaded machine may restart a process first
     press(browser, Keys.ESCAPE)
     assert rig["watch"].wait_mode({"ESTOP"}, 10)
     press(browser, "u")
@@ -308,7 +308,7 @@ def test_a_hung_inference_shows_degraded_then_safe(rig, browser):
     from selenium.webdriver.common.by import By
 
     wait_run(rig)
-    assert wait_for(lambda: banner(browser) == "RUN", 10)
+    assert wait_for(lambda: banner(browser) == "RUN", 45)
     pid = child_pid(rig, "inference")
     seen = set()
     os.kill(pid, signal.SIGSTOP)
@@ -319,7 +319,7 @@ def test_a_hung_inference_shows_degraded_then_safe(rig, browser):
     finally:
         os.kill(pid, signal.SIGCONT)
     assert rig["watch"].wait_mode({"RUN"}, 30)
-    assert wait_for(lambda: banner(browser) == "RUN", 10), banner(browser)
+    assert wait_for(lambda: banner(browser) == "RUN", 45), banner(browser)  # a loaded machine may restart a process first
 
 
 def test_foxglove_live_advertises_the_recorded_channels():

@@ -9,7 +9,8 @@ weights are.
 
 The readout head's cost is given two ways: its own forward timed inside the step (robust on a
 busy machine), and the difference of step p50 with and without the head (the vision-only
-variant, the same weights otherwise), which noise from other processes can swamp.
+variant, the same weights otherwise, stepped in alternation with it), which noise from other
+processes can still swamp on a busy machine.
 """
 
 from __future__ import annotations
@@ -42,27 +43,18 @@ def build_benchmark_model(cfg: ModelConfig, seed: int = 0) -> WorldModel:
     return fill_zero_branches(WorldModel(cfg), seed).eval()
 
 
-def time_steps(predictor, steps: int, warmup: int) -> np.ndarray:
-    """Seconds per `predictor.step` over `steps` calls after `warmup` calls."""
-    rng = np.random.default_rng(0)
-    actions = rng.normal(0.0, 0.3, (warmup + steps, 8))
-    for a in actions[:warmup]:
-        predictor.step(a)
-    times = []
-    for a in actions[warmup:]:
-        t0 = time.perf_counter()
-        predictor.step(a)
-        times.append(time.perf_counter() - t0)
-    return np.asarray(times)
-
-
 def step_latency(cfg: ModelConfig, steps: int, warmup: int, threads: int | None = None,
-                 model: WorldModel | None = None) -> tuple[np.ndarray, float, int]:
-    """(seconds per step, median seconds in the torque head per step, threads used)."""
+                 model: WorldModel | None = None, compare_vision_only: bool = False):
+    """Step times of the predictor around `model` (seconds, per step), the median time spent
+    in its torque head per step, the threads used, and — with `compare_vision_only` — the
+    step times of the same model without its head, measured step for step in alternation
+    so that both see the same load from other processes."""
     from hw_core.predictors.learned import LearnedPredictor
 
     model = model or build_benchmark_model(cfg)
-    predictor = LearnedPredictor.from_model(model, threads=threads, model_id=f"bench:{cfg.name}")
+    predictors = [LearnedPredictor.from_model(model, threads=threads, model_id=f"bench:{cfg.name}")]
+    if compare_vision_only:
+        predictors.append(LearnedPredictor.from_model(vision_only(model), threads=threads))
     head_times: list[float] = []
     hooks = []
     head = model.dynamics.torque_head
@@ -70,15 +62,24 @@ def step_latency(cfg: ModelConfig, steps: int, warmup: int, threads: int | None 
         started = {}
         hooks.append(head.register_forward_pre_hook(lambda m, i: started.__setitem__("t", time.perf_counter())))
         hooks.append(head.register_forward_hook(lambda m, i, o: head_times.append(time.perf_counter() - started["t"])))
+    actions = np.random.default_rng(0).normal(0.0, 0.3, (warmup + steps, 8))
+    times = [[] for _ in predictors]
     try:
-        time_steps(predictor, warmup, 0)
-        head_times.clear()
-        times = time_steps(predictor, steps, 0)
+        for i, a in enumerate(actions):
+            if i == warmup:
+                head_times.clear()
+            for predictor, log in zip(predictors, times):
+                t0 = time.perf_counter()
+                predictor.step(a)
+                if i >= warmup:
+                    log.append(time.perf_counter() - t0)
     finally:
         for hook in hooks:
             hook.remove()
     # The median: one stall of a busy machine must not be billed to the head.
-    return times, float(np.median(head_times)) if head_times else 0.0, predictor.threads
+    head_s = float(np.median(head_times)) if head_times else 0.0
+    plain = np.asarray(times[1]) if compare_vision_only else None
+    return np.asarray(times[0]), head_s, predictors[0].threads, plain
 
 
 def vision_only(model: WorldModel) -> WorldModel:
@@ -129,8 +130,8 @@ def bench_model(tiny_steps: int = 100, iws_steps: int = 5, threads: int | None =
     tiny = get_config("tiny")
     model = build_benchmark_model(tiny)
     counts = model.parameter_counts()
-    times, head_s, used_threads = step_latency(tiny, tiny_steps, warmup=10, threads=threads, model=model)
-    plain, _, _ = step_latency(tiny, tiny_steps, warmup=10, threads=threads, model=vision_only(model))
+    times, head_s, used_threads, plain = step_latency(tiny, tiny_steps, warmup=10, threads=threads,
+                                                     model=model, compare_vision_only=True)
     p50, p99 = np.percentile(times, 50) * 1e3, np.percentile(times, 99) * 1e3
     plain_p50 = np.percentile(plain, 50) * 1e3
     rows += [
@@ -152,7 +153,7 @@ def bench_model(tiny_steps: int = 100, iws_steps: int = 5, threads: int | None =
         iws = get_config("iws")
         model = build_benchmark_model(iws)
         counts = model.parameter_counts()
-        times, head_s, _ = step_latency(iws, iws_steps, warmup=1, threads=threads, model=model)
+        times, head_s, _, _ = step_latency(iws, iws_steps, warmup=1, threads=threads, model=model)
         p50, p99 = np.percentile(times, 50) * 1e3, np.percentile(times, 99) * 1e3
         rows += [
             ("iws_step_p50", float(p50), "ms"),
