@@ -1,13 +1,8 @@
 """Shared test helpers: free loopback ports, bounded waits."""
 
-import socket
 import time
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from hw_core.ports import free_port  # noqa: F401  (tests import it from here)
 
 
 def wait_for(predicate, timeout_s: float, interval_s: float = 0.02):

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from hw_core import topics
-from hw_core.bench.pipeline import _free_port
+from hw_core.ports import free_port
 from hw_core.clock import mono_s
 from hw_core.config import load_task
 from hw_core.paths import REPO_ROOT
@@ -35,7 +35,7 @@ JOINT = 3  # joint4
 
 
 def _run_filter(filter_kind: str, duration_s: float, step_nm: float) -> dict:
-    port = _free_port()
+    port = free_port()
     overrides = {
         "transport.hub": f"tcp/127.0.0.1:{port}", "transport.rig": f"benchh{port}",
         "rig.processes": ["leader", "haptics"], "haptics.filter": filter_kind,

@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hw_core.bench.pipeline import _free_port
+from hw_core.ports import free_port
 from hw_core.data.episode_reader import read_episode
 from hw_core.paths import REPO_ROOT
 from hw_core.supervision import percentile
@@ -104,7 +104,7 @@ def run_latency_bench(duration_s: float = 15.0, remote: bool = True) -> list[tup
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        port = _free_port()
+        port = free_port()
         local_cfg = tmp / "local.toml"
         local_cfg.write_text(f"""[task]
 name = "latency_local"

@@ -23,15 +23,10 @@ from hw_core import topics
 from hw_core.clock import mono_ns
 from hw_core.config import load_task, save_resolved
 from hw_core.paths import REPO_ROOT
+from hw_core.ports import free_port
 from hw_core.supervision import percentile
 from hw_core.transport import Transport
 from schemas import Tick
-
-
-def _free_port(kind=socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _zenoh_round_trips(transport: Transport, n: int) -> list[float]:
@@ -97,7 +92,7 @@ def _logger_capacity(episode: Path) -> tuple[float, float]:
 
 
 def run_pipeline_bench(duration_s: float = 10.0, task: str = "demo", hops: int = 300) -> list[tuple]:
-    port = _free_port()
+    port = free_port()
     rig = f"bench{port}"
     overrides = {"transport.hub": f"tcp/127.0.0.1:{port}", "transport.rig": rig}
     cfg = load_task(task, overrides)
@@ -109,7 +104,7 @@ def run_pipeline_bench(duration_s: float = 10.0, task: str = "demo", hops: int =
             cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
         echo_cfg = Path(tmp) / "echo.json"
         save_resolved(cfg, echo_cfg)
-        udp_port = _free_port(socket.SOCK_DGRAM)
+        udp_port = free_port(socket.SOCK_DGRAM)
         echo = subprocess.Popen([sys.executable, "-m", "hw_core.bench.echo", "--config", str(echo_cfg),
                                  "--udp-port", str(udp_port)], cwd=REPO_ROOT)
         transport = Transport(cfg.transport, "bench")
