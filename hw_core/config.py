@@ -85,6 +85,7 @@ class HandConfig:
     press_start_s: float = 1.0            # after the arm is enabled
     press_ramp_s: float = 1.0
     press_hold_s: float = 3.0
+    press_repeat_s: float = 0.0            # > 0: press (or pose) again every this many seconds
     # script "pose": from home to target (8 joints each, rad) and back, timed by press_*.
     home: list[float] = field(default_factory=list)    # [] = plant.json's home; also the start pose
     target: list[float] = field(default_factory=list)
@@ -191,6 +192,7 @@ class LearnedConfig:
 
     model: str = "models/tiny/model.pt"
     context_episode: str = ""              # an episode whose first frames start the window ("" = the model's own)
+    threads: int = 0                       # torch threads for the model (0: one core less than this process may use)
 
 
 @dataclass
@@ -311,6 +313,10 @@ class TaskConfig:
                     bad(f"[{role}.hand] {key}", f"expected {N_JOINTS} numbers (or none), got {len(pose)}")
             if arm.hand.script == "pose" and not arm.hand.target:
                 bad(f"[{role}.hand] target", f"script pose needs a target pose ({N_JOINTS} numbers)")
+            one_press = 2 * arm.hand.press_ramp_s + arm.hand.press_hold_s
+            if arm.hand.press_repeat_s and arm.hand.press_repeat_s < one_press:
+                bad(f"[{role}.hand] press_repeat_s", f"must be 0 (once) or ≥ one press, 2·press_ramp_s + "
+                                                     f"press_hold_s = {one_press:g} s")
             if arm.fault.kind not in FAULT_KINDS:
                 bad(f"[{role}.fault] kind", f"must be one of {', '.join(FAULT_KINDS)}")
             if arm.loop_hz < 100 or arm.publish_hz <= 0:
@@ -326,6 +332,8 @@ class TaskConfig:
             bad("[haptics] gain", f"expected {N_JOINTS} numbers ≥ 0")
         if self.robot.mount not in ("body", "table"):
             bad("[robot] mount", "must be body or table")
+        if not 0 <= self.inference.learned.threads <= 64:
+            bad("[inference.learned] threads", "must be 0 (automatic) or 1…64")
 
     @property
     def period_s(self) -> float:

@@ -2,11 +2,17 @@
 
 Children get PR_SET_PDEATHSIG, so even a SIGKILLed supervisor leaves no orphan; a clean
 stop sends SIGTERM, waits, then SIGKILLs whatever is left.
+
+The processes that can wait (the logger buffers, the viewer is for eyes at 10 Hz) run at a
+lower CPU priority, so that on a small machine the CAN loops and the model's step get the
+cores first when all want them at once.
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
+import os
 import signal
 import subprocess
 import sys
@@ -20,14 +26,21 @@ BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)
 STABLE_AFTER_S = 10.0  # a child up this long has its backoff reset
 
 
-def _die_with_parent() -> None:
+# Niceness increments by process name (0 for the others).
+PROCESS_NICE = {"logger": 5, "viewer": 10}
+
+
+def _child_setup(nice: int) -> None:
     libc = ctypes.CDLL("libc.so.6", use_errno=True)
     libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if nice:
+        os.nice(nice)
 
 
 class Child:
     def __init__(self, name: str, argv: list[str], log_path: Path):
         self.name = name
+        self.nice = PROCESS_NICE.get(name, 0)
         self.argv = argv
         self.log_path = log_path
         self.proc: subprocess.Popen | None = None
@@ -41,7 +54,8 @@ class Child:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         log = open(self.log_path, "ab")
         self.proc = subprocess.Popen(self.argv, stdout=log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+                                     stdin=subprocess.DEVNULL,
+                                     preexec_fn=functools.partial(_child_setup, self.nice))
         log.close()
         self.started_at = mono_s()
 

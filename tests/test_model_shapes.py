@@ -98,6 +98,30 @@ def test_dynamics_is_causal_in_time():
     assert not torch.allclose(v1[:, -1], v2[:, -1])
 
 
+def test_kept_context_features_give_the_whole_windows_numbers():
+    """tiny's rollout keeps each context frame's per-frame features instead of recomputing
+    the window: over a rollout longer than the window (frames enter and leave) it predicts
+    the same latents and torques as running the whole window every step."""
+    from hw_core.model.rollout import WorldModelRunner
+
+    cfg = tiny()
+    torch.manual_seed(1)
+    model = fill_zero_branches(WorldModel(cfg)).eval()
+    assert model.dynamics.context_cacheable
+    cached, whole = WorldModelRunner(model), WorldModelRunner(model, keep_context_features=False)
+    context = torch.nn.functional.normalize(torch.randn(cfg.window - 1, 4, 16, 16), dim=1)
+    actions = torch.randn(cfg.window - 1, 8) * 0.3
+    for runner in (cached, whole):
+        runner.set_context_latents(context, actions)
+    generator = torch.Generator().manual_seed(5)
+    for _ in range(cfg.window + 3):
+        action = (torch.randn(8, generator=generator) * 0.3).numpy()
+        latent_cached, tau_cached = cached.step(action)
+        latent_whole, tau_whole = whole.step(action)
+        torch.testing.assert_close(latent_cached, latent_whole, rtol=1e-4, atol=1e-5)
+        assert abs(tau_cached - tau_whole).max() < 1e-4
+
+
 def test_schedule_and_consistency_map():
     schedule = NoiseSchedule(tiny().schedule)
     ab = schedule.alpha_bar

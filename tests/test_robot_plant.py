@@ -199,6 +199,16 @@ def test_press_script_goes_in_holds_and_comes_back():
     np.testing.assert_array_equal(press(0.7)[0][others], HOME[others])
 
 
+def test_press_script_repeats_when_asked():
+    press = PressScript(HOME, "joint4", offset=0.4, ramp_s=0.5, hold_s=1.0, start_s=1.0, repeat_s=4.0)
+    for start in (1.0, 5.0, 9.0):
+        assert press(start)[0][3] == HOME[3]
+        assert press(start + 1.0)[0][3] == pytest.approx(HOME[3] + 0.4)
+        assert press(start + 3.0)[0][3] == HOME[3]
+    with pytest.raises(ValueError, match="repeat_s"):
+        PressScript(HOME, "joint4", offset=0.4, ramp_s=0.5, hold_s=1.0, repeat_s=1.5)
+
+
 def test_contact_wall_pushes_back():
     wall = ContactWall("joint4", threshold=1.4, stiffness=50.0, damping=0.5)
     inside = HOME.copy()

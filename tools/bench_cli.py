@@ -53,7 +53,7 @@ def register(sub) -> None:
     bench = p.add_subparsers(dest="bench", required=True, metavar="BENCH")
     pipe = bench.add_parser("pipeline", help="tick jitter, deadline misses, zenoh vs UDP hop, logger throughput")
     pipe.add_argument("--duration", type=float, default=10.0, metavar="S")
-    pipe.add_argument("--task", default="demo")
+    pipe.add_argument("--task", default="demo_replay")
     pipe.add_argument("--json", action="store_true", help="print one JSON object")
     pipe.set_defaults(func=cmd_pipeline)
     hap = bench.add_parser("haptics", help="CAN loop rate/jitter, prediction→wire latency, smoothness per filter")

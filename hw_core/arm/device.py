@@ -39,10 +39,11 @@ def operator_hand(arm: ArmSection) -> OperatorHand | None:
     if hand.script == "press":
         return OperatorHand(PressScript(home, hand.press_joint, hand.press_offset_rad,
                                         ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s,
-                                        start_s=hand.press_start_s))
+                                        start_s=hand.press_start_s, repeat_s=hand.press_repeat_s))
     if hand.script == "pose":
         return OperatorHand(PoseScript(home, hand.target, start_s=hand.press_start_s,
-                                       ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s))
+                                       ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s,
+                                       repeat_s=hand.press_repeat_s))
     return OperatorHand(SineScript(home, figures["sine_amplitude"], figures["sine_frequency_hz"]))
 
 

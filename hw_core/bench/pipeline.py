@@ -91,7 +91,7 @@ def _logger_capacity(episode: Path) -> tuple[float, float]:
     return len(records) / elapsed, nbytes / elapsed / 1e6
 
 
-def run_pipeline_bench(duration_s: float = 10.0, task: str = "demo", hops: int = 300) -> list[tuple]:
+def run_pipeline_bench(duration_s: float = 10.0, task: str = "demo_replay", hops: int = 300) -> list[tuple]:
     port = free_port()
     rig = f"bench{port}"
     overrides = {"transport.hub": f"tcp/127.0.0.1:{port}", "transport.rig": rig}

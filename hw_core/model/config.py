@@ -192,19 +192,22 @@ def tiny() -> ModelConfig:
 
     The same kinds of blocks as `iws`, made cheap where batch-1 CPU time goes — the number of
     passes over the (10·16·16 × C) activations far more than FLOPs: widths 16/32, one
-    residual block per level, causal temporal attention at the wide level and in the middle,
-    spatial attention (linear) in the middle only, no temporal attention in the up path so
-    that it runs on the newest frame alone, and a decoder on 2×2 pixel blocks (32×32 maps)."""
+    residual block per level, spatial attention (linear) and causal temporal attention in the
+    middle only, no temporal attention in the up path so that it runs on the newest frame
+    alone, and a decoder on 4×4 pixel blocks (16×16 maps). With the middle's temporal
+    attention the only op that mixes frames, a step computes the per-frame part of the stack
+    for two frames and keeps the context frames' (rollout.py): the whole step costs what
+    about three frames of the window would."""
     cfg = ModelConfig(
         name="tiny",
         autoencoder=AutoencoderConfig(
             image_size=64, encoder_width=16, decoder_channels=16, decoder_mult=(1, 2),
             decoder_res_blocks=1, decoder_attention_ds=(), decoder_head_channels=48,
-            decoder_injection="light", decoder_patch_size=2,
+            decoder_injection="light", decoder_patch_size=4,
             decoder_train_steps=3, decoder_sample_steps=1),
         dynamics=DynamicsConfig(
             latent_size=16, dim=16, mult=(1, 2), res_blocks=1, heads=2, head_dim=16,
-            linear_attention_levels=(), spatial_attention_levels=(), temporal_attention_levels=(1,),
+            linear_attention_levels=(), spatial_attention_levels=(), temporal_attention_levels=(),
             middle_linear_attention=True, up_temporal_attention=False,
             emb_dim=128, action_hidden=(64, 128, 128), torque_hidden=32),
         train_autoencoder=TrainConfig(lr=3e-4, warmup_steps=200, batch_size=16, steps=6000,

@@ -99,6 +99,18 @@ class DynamicsModel(nn.Module):
         self.out = zero_init(FrameConv(widths[0], cfg.latent_channels))
         self.torque_head = TorqueHead(widths[-1], cfg.emb_dim, cfg.torque_hidden) if cfg.torque_head else None
 
+    @property
+    def context_cacheable(self) -> bool:
+        """Whether everything before the middle's temporal attention is per-frame (no
+        temporal attention in the down levels or the up path): then a context frame's
+        features up to there are a function of that frame alone and can be kept from step to
+        step (`context_features` / `step_newest`), so a step computes them for one frame."""
+        return not self.cfg.temporal_attention_levels and not self.cfg.up_temporal_attention
+
+    def embed(self, t: torch.Tensor, s: torch.Tensor, actions: torch.Tensor):
+        """t, s (N,) levels; actions (N, 8) normalised → noise and action embeddings (N, E)."""
+        return self.noise_embedding(t, s), self.action_embedding(actions)
+
     def forward(self, x_t: torch.Tensor, t: torch.Tensor, s: torch.Tensor,
                 actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """x_t (B, T, C, H, W) noisy latents; t, s (B, T) noise levels per frame (context:
@@ -107,8 +119,7 @@ class DynamicsModel(nn.Module):
         newest — without up-path temporal attention) and normalised torques (B, T, 8) for
         every frame (None without the head)."""
         b, frames, c, height, width = x_t.shape
-        noise_emb = self.noise_embedding(t.reshape(-1), s.reshape(-1))        # (B·T, E)
-        action_emb = self.action_embedding(actions.reshape(b * frames, -1))   # (B·T, E)
+        noise_emb, action_emb = self.embed(t.reshape(-1), s.reshape(-1), actions.reshape(b * frames, -1))
         h = self.input(x_t.reshape(b * frames, c, height, width))            # (B·T, w0, H, W)
         skips = []
         for level in self.down:
@@ -123,10 +134,53 @@ class DynamicsModel(nn.Module):
             h, noise_emb, action_emb = (newest_frame(z, b, frames) for z in (h, noise_emb, action_emb))
             skips = [newest_frame(z, b, frames) for z in skips]
             frames = 1
+        v = self.up_path(h, skips, noise_emb, action_emb, frames)           # (B·T', C, H, W)
+        return v.reshape(b, frames, c, height, width), tau
+
+    def up_path(self, h, skips, noise_emb, action_emb, frames: int) -> torch.Tensor:
         for level in self.up:
             h = level(torch.cat([h, skips.pop()], dim=1), noise_emb, action_emb, frames)
-        v = self.out(F.silu(self.out_norm(h)))                                # (B·T', C, H, W)
-        return v.reshape(b, frames, c, height, width), tau
+        return self.out(F.silu(self.out_norm(h)))
+
+    # ---------------------------------------------------------------- cached context (inference)
+    def frame_features(self, x: torch.Tensor, noise_emb: torch.Tensor, action_emb: torch.Tensor):
+        """The per-frame part of the stack (needs `context_cacheable`): x (N, C, H, W) →
+        (features entering the middle's temporal attention (N, w_max, H, W), skips)."""
+        h = self.input(x)
+        skips = []
+        for level in self.down:
+            h = level(h, noise_emb, action_emb, frames=1)
+            skips.append(h)
+        h = self.middle.spatial(self.middle.block1(h, noise_emb, action_emb))
+        return h, skips
+
+    def context_features(self, latents: torch.Tensor, t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Context frames' features, to keep: latents (N, C, H, W), labels t (N,) (t = s),
+        actions (N, 8) normalised → (N, w_max, H, W)."""
+        noise_emb, action_emb = self.embed(t, t, actions)
+        return self.frame_features(latents, noise_emb, action_emb)[0]
+
+    def step_newest(self, context: torch.Tensor, x_t: torch.Tensor, t: torch.Tensor, s: torch.Tensor,
+                    action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """`forward` for the newest frame of a window whose context frames' features are
+        kept: context (B, T-1, w_max, H, W) from `context_features`; x_t (B, C, H, W) the
+        newest frame, t, s (B,), action (B, 8). Returns v̂ (B, C, H, W) and torques (B, 8)
+        of the newest frame — the same numbers as `forward`'s newest frame."""
+        noise_emb, action_emb = self.embed(t, s, action)
+        h, skips = self.frame_features(x_t, noise_emb, action_emb)
+        return self.finish_newest(context, h, skips, noise_emb, action_emb)
+
+    def finish_newest(self, context, h, skips, noise_emb, action_emb):
+        """The rest of `step_newest` from the newest frame's `frame_features` (h, skips) and
+        embeddings: the middle's temporal attention over the window, then that frame alone."""
+        if not self.context_cacheable:
+            raise RuntimeError("kept context features need a dynamics config without down/up temporal attention")
+        b, frames = context.shape[0], context.shape[1] + 1
+        window = torch.cat([context, h[:, None]], dim=1).flatten(0, 1)       # (B·T, w_max, H, W)
+        h = newest_frame(self.middle.temporal(window, frames), b, frames)    # (B, w_max, H, W)
+        h = self.middle.block2(h, noise_emb, action_emb)
+        tau = self.torque_head(h, noise_emb) if self.torque_head is not None else None
+        return self.up_path(h, skips, noise_emb, action_emb, 1), tau
 
 
 def newest_frame(z: torch.Tensor, batch: int, frames: int) -> torch.Tensor:

@@ -10,6 +10,12 @@ Context frames are labelled with the small "stabilisation" noise level (15 of 10
 noise is added at inference: they already carry the model's own error, which is what the
 label stands for, and a step stays a pure function of (context, command, seed).
 
+Where the dynamics allow it (`context_cacheable`: no temporal attention before the middle's),
+each context frame's per-frame features are computed once, when the frame enters the context,
+and kept while it stays in the window; a step then runs the per-frame part of the stack for
+two frames (the newest context frame and the frame being generated) instead of W. The result
+is the same as running the whole window (tests/test_model_shapes.py checks it).
+
 Used by the learned predictor, by evaluation and by the benchmark, so the three measure the
 same code.
 """
@@ -25,8 +31,10 @@ from hw_core.model.world_model import WorldModel
 
 
 class WorldModelRunner:
-    def __init__(self, model: WorldModel, seed: int | None = None):
+    def __init__(self, model: WorldModel, seed: int | None = None, keep_context_features: bool = True):
         self.model = model.eval()
+        # False: run the whole window every step (the reference the kept features must match).
+        self.keep_context_features = keep_context_features and model.dynamics.context_cacheable
         self.cfg = model.cfg
         self.context_frames = self.cfg.window - 1
         self.seed = self.cfg.seed if seed is None else seed
@@ -35,6 +43,8 @@ class WorldModelRunner:
         self.latents = model.initial_latents.clone()           # (W-1, C, h, w)
         self.actions = model.norm.actions(model.initial_actions.clone())  # (W-1, 8) normalised
         self._initial = (self.latents.clone(), self.actions.clone())
+        self._features = None                                   # kept context features, (W-1, …)
+        self._entering = None                                   # (latent, action) whose features are due
         self._levels = model.schedule.grid(self.cfg.dynamics.sample_steps)
         size = self.cfg.image_size
         self._decoder_noise = model.schedule.noise_like(
@@ -62,11 +72,13 @@ class WorldModelRunner:
         self.latents = latents.to(self.device).clone()
         self.actions = self.model.norm.actions(actions_q.to(self.device).float())
         self._initial = (self.latents.clone(), self.actions.clone())
+        self._features = None
         self.generator.manual_seed(self.seed)
 
     def reset(self) -> None:
         """Back to the context last set (or the model's initial context), same noise seed."""
         self.latents, self.actions = self._initial[0].clone(), self._initial[1].clone()
+        self._features = None
         self.generator.manual_seed(self.seed)
 
     # ------------------------------------------------------------------ stepping
@@ -81,21 +93,57 @@ class WorldModelRunner:
         noise = schedule.noise_like(torch.empty(self.latents.shape[1:]), self.generator).to(self.device)
         x = noise                                                                 # (C, h, w) at T-1
         context_level = self.cfg.dynamics.context_noise_level
-        tau = None
-        for t_level, s_level in zip(self._levels[:-1], self._levels[1:]):
-            t = torch.full((1, frames), context_level, dtype=torch.long, device=self.device)
-            s = t.clone()
-            t[0, -1], s[0, -1] = t_level, s_level
-            window = torch.cat([self.latents, x[None]])[None]                     # (1, W, C, h, w)
-            v, tau_normalised = model.dynamics(window, t, s, actions[None])
-            x = schedule.consistency(x, t[0, -1], s[0, -1], v[0, -1])
-            if tau_normalised is not None:
-                tau = tau_normalised[0, -1]                                        # (8,)
+        dynamics, tau = model.dynamics, None
+        if self.keep_context_features:
+            x, tau = self._step_kept(x, action, context_level)
+        else:
+            for t_level, s_level in zip(self._levels[:-1], self._levels[1:]):
+                t = torch.full((1, frames), context_level, dtype=torch.long, device=self.device)
+                s = t.clone()
+                t[0, -1], s[0, -1] = t_level, s_level
+                window = torch.cat([self.latents, x[None]])[None]                 # (1, W, C, h, w)
+                v, tau_normalised = dynamics(window, t, s, actions[None])
+                x = schedule.consistency(x, t[0, -1], s[0, -1], v[0, -1])
+                if tau_normalised is not None:
+                    tau = tau_normalised[0, -1]                                    # (8,)
         latent = l2_normalise(x, dim=0)
         self.latents = torch.cat([self.latents[1:], latent[None]])
         self.actions = actions[1:]
+        if self.keep_context_features:
+            self._entering = (latent, action)   # its features are computed with the next step's
         tau_nm = model.norm.torques_nm(tau).cpu().numpy().astype(np.float64) if tau is not None else None
         return latent, tau_nm
+
+    def _step_kept(self, x, action, context_level: int):
+        """The newest frame from the kept context features (context_cacheable dynamics).
+        The frame that entered the context last step gets its features here, in one batch
+        with the frame being generated (two frames cost little more than one)."""
+        dynamics, schedule, device = self.model.dynamics, self.model.schedule, self.device
+        label = torch.full((1,), context_level, dtype=torch.long, device=device)
+        if self._features is None:                      # a new context: all its frames at once
+            labels = label.expand(self.context_frames)
+            self._features = dynamics.context_features(self.latents, labels, self.actions)
+            self._entering = None
+        tau = None
+        for i, (t_level, s_level) in enumerate(zip(self._levels[:-1], self._levels[1:])):
+            t = torch.full((1,), t_level, dtype=torch.long, device=device)
+            s = torch.full((1,), s_level, dtype=torch.long, device=device)
+            if i == 0 and self._entering is not None:
+                latent, entering_action = self._entering
+                noise_emb, action_emb = dynamics.embed(torch.cat([label, t]), torch.cat([label, s]),
+                                                       torch.stack([entering_action, action]))
+                h, skips = dynamics.frame_features(torch.stack([latent, x]), noise_emb, action_emb)
+                self._features = torch.cat([self._features[1:], h[:1]])
+                self._entering = None
+                h, skips, noise_emb, action_emb = h[1:], [z[1:] for z in skips], noise_emb[1:], action_emb[1:]
+            else:
+                noise_emb, action_emb = dynamics.embed(t, s, action[None])
+                h, skips = dynamics.frame_features(x[None], noise_emb, action_emb)
+            v, tau_normalised = dynamics.finish_newest(self._features[None], h, skips, noise_emb, action_emb)
+            x = schedule.consistency(x, t[0], s[0], v[0])
+            if tau_normalised is not None:
+                tau = tau_normalised[0]                                            # (8,)
+        return x, tau
 
     @torch.inference_mode()
     def decode(self, latent: torch.Tensor) -> np.ndarray:

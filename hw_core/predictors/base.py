@@ -69,5 +69,6 @@ def make_predictor(cfg) -> Predictor:
 
         lc = cfg.inference.learned
         return LearnedPredictor(cfg.resolve(lc.model),
-                                cfg.resolve(lc.context_episode) if lc.context_episode else None)
+                                cfg.resolve(lc.context_episode) if lc.context_episode else None,
+                                threads=lc.threads or None)
     raise PredictorError(f"unknown predictor {name!r} (set [inference] predictor)")

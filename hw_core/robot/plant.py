@@ -200,20 +200,26 @@ class SineScript:
 
 class PressScript:
     """Press one joint into a contact: from home, the target moves `offset` [rad] along `joint`
-    with a smooth (cosine) ramp over ramp_s, holds for hold_s, then ramps back and stays home."""
+    with a smooth (cosine) ramp over ramp_s, holds for hold_s, then ramps back and stays home
+    — or, with repeat_s > 0, presses again every repeat_s seconds."""
 
     def __init__(self, home, joint: int | str, offset: float, ramp_s: float = 0.5,
-                 hold_s: float = 1.0, start_s: float = 0.0):
+                 hold_s: float = 1.0, start_s: float = 0.0, repeat_s: float = 0.0):
         self.home = _per_joint(home, "home")
         self.joint = joint_index(joint)
         self.offset = float(offset)  # rad, past home; its sign is the pressing direction
         self.ramp_s, self.hold_s, self.start_s = float(ramp_s), float(hold_s), float(start_s)
+        self.repeat_s = float(repeat_s)
         if not (self.ramp_s > 0 and self.hold_s >= 0):
             raise ValueError(f"ramp_s must be > 0 and hold_s >= 0, got {ramp_s}, {hold_s}")
+        if self.repeat_s and self.repeat_s < 2 * self.ramp_s + self.hold_s:
+            raise ValueError(f"repeat_s {repeat_s} is shorter than one press (2·ramp_s + hold_s)")
 
     def _fraction(self, t: float) -> tuple[float, float]:
         """How far along the press (0..1) and its rate [1/s] at time t."""
         s = t - self.start_s
+        if self.repeat_s and s > 0:
+            s %= self.repeat_s
         r, hold = self.ramp_s, self.hold_s
         if s <= 0 or s >= 2 * r + hold:
             return 0.0, 0.0
@@ -243,9 +249,10 @@ class PoseScript(PressScript):
     home. A target past a contact (e.g. a tool pressed into a board) makes it a press in
     task space."""
 
-    def __init__(self, home, target, start_s: float = 0.0, ramp_s: float = 1.0, hold_s: float = 3.0):
+    def __init__(self, home, target, start_s: float = 0.0, ramp_s: float = 1.0, hold_s: float = 3.0,
+                 repeat_s: float = 0.0):
         # PressScript's single-joint press is unused (offset 0): only its timing is shared.
-        super().__init__(home, 0, 0.0, ramp_s=ramp_s, hold_s=hold_s, start_s=start_s)
+        super().__init__(home, 0, 0.0, ramp_s=ramp_s, hold_s=hold_s, start_s=start_s, repeat_s=repeat_s)
         self.target = _per_joint(target, "target")
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
