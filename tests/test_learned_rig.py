@@ -5,6 +5,9 @@ test is about the loop — one forward pass per tick, frames and torques out, th
 rendered on the emulated leader — not about what a trained model predicts (that is `eval`'s).
 """
 
+import subprocess
+import sys
+
 import cv2
 import numpy as np
 import pytest
@@ -15,7 +18,8 @@ from hw_core.model.bench import build_benchmark_model
 from hw_core.model.config import tiny
 from hw_core.model.world_model import save_world_model
 from hw_core.robot.model import RobotModel
-from tests.rig import make_rig, start_rig
+from tests.helpers import free_port
+from tests.rig import REPO, make_rig, start_rig
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -85,3 +89,71 @@ def test_learned_predictor_runs_the_rig_at_10_hz_with_torque_felt(tmp_path, tiny
     states = [body for _, body in ep.messages("/leader/state") if body["enabled"]]
     extra = [np.abs(np.array(s["tau_cmd"]) - model.gravity(np.array(s["q"]))).max() for s in states[-200:]]
     assert max(extra) > 0.3, max(extra)
+
+
+# ----------------------------------------------------------------------------- the shipped model
+SHIPPED = REPO / "models" / "tiny" / "model.pt"
+
+
+def test_shipped_model_is_the_demos_and_has_its_card():
+    from hw_core.config import load_task
+    from hw_core.model.world_model import load_world_model
+
+    cfg = load_task("demo")
+    assert cfg.inference.predictor == "learned" and cfg.resolve(cfg.inference.learned.model) == SHIPPED
+    model = load_world_model(SHIPPED)
+    assert model.cfg.name == "tiny" and model.has_torque_head and model.step > 0
+    assert SHIPPED.stat().st_size < 5_000_000                      # small enough to commit
+    card = (SHIPPED.parent / "README.md").read_text()
+    for needed in ("hapticworld train autoencoder", "hapticworld train dynamics", "hapticworld eval",
+                   model.data_fingerprint[:12], "torque RMSE"):
+        assert needed in card, f"the model card does not mention {needed!r}"
+
+
+def test_demo_presses_the_board_inside_the_shipped_model_and_the_leader_feels_it(tmp_path):
+    """Done when: the README's demo runs the emulated leader inside the shipped learned model
+    with the torque felt on the leader (the viewer is left out here; tests/test_viewer.py)."""
+    port = free_port()
+    out = tmp_path / "demo"
+    argv = [sys.executable, "-m", "tools.cli", "run", "demo", "--out", str(out), "--duration", "24",
+            "--set", f"transport.hub=tcp/127.0.0.1:{port}", "--set", f"transport.rig=demo{port}",
+            "--set", 'rig.processes=["leader","haptics","inference","logger"]']
+    proc = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=150)
+    output = proc.stdout + proc.stderr
+    assert proc.returncode == 0, output[-3000:]
+    (path,) = sorted(out.glob("*.mcap"))
+    ep = read_episode(path)
+    t0 = next(ep.messages("/leader/state"))[1]["header"]["stamp_ns"]
+
+    def window(topic, start_s, end_s):
+        return [b for _, b in ep.messages(topic) if start_s <= (b["header"]["stamp_ns"] - t0) / 1e9 <= end_s]
+
+    predictions = window("/world/prediction", 0.0, 1e9)
+    assert predictions and all(p["model_id"].startswith("learned:tiny/model.pt") for p in predictions)
+    # The hand presses from 4 s (at the target 6–12 s after the leader's first state): the
+    # model predicts the follower's effort beyond gravity rising against the board ...
+    model = RobotModel.load("body")
+
+    def effort(p):
+        return float(np.linalg.norm((np.array(p["tau_hat"]) - model.gravity(np.array(p["action"])))[:4]))
+
+    free = [effort(p) for p in window("/world/prediction", 1.0, 3.8)]
+    held = [effort(p) for p in window("/world/prediction", 7.5, 11.5)]
+    assert free and held, output[-2000:]
+    assert np.mean(held) > EFFORT_RATIO * np.mean(free), (np.mean(held), np.mean(free), output[-2000:])
+    # ... and haptics renders it on the leader, pushing back along the way out of the board.
+    home, target = (np.array(load_demo_hand(k)) for k in ("home", "target"))
+    press_dir = (target - home) / np.linalg.norm(target - home)
+    felt_free = np.array([b["tau"] for b in window("/leader/torque_cmd", 1.0, 3.8)])
+    felt_held = np.array([b["tau"] for b in window("/leader/torque_cmd", 7.5, 11.5)])
+    assert np.mean(-(felt_held @ press_dir)) > 0.05, output[-2000:]
+    assert np.abs(felt_held[:, :4]).mean() > 2 * np.abs(felt_free[:, :4]).mean(), output[-2000:]
+
+
+EFFORT_RATIO = 2.0
+
+
+def load_demo_hand(key):
+    from hw_core.config import load_task
+
+    return getattr(load_task("demo").leader.hand, key)

@@ -44,7 +44,7 @@ def micro_config(window: int = 4, torque_head: bool = True) -> ModelConfig:
                                       decoder_injection="light", decoder_train_steps=2, decoder_sample_steps=1),
         dynamics=DynamicsConfig(latent_size=8, dim=8, mult=(1, 2), res_blocks=1, heads=2, head_dim=8,
                                 linear_attention_levels=(0,), spatial_attention_levels=(0, 1),
-                                temporal_attention_levels=(0, 1), emb_dim=16, action_hidden=(16,),
+                                temporal_attention_levels=(0, 1), emb_dim=16, action_hidden=(16,), action_history=2,
                                 torque_head=torque_head, torque_hidden=16),
         train_autoencoder=TrainConfig(lr=2e-3, warmup_steps=1, batch_size=8, steps=20, checkpoint_every=10,
                                       log_every=5, val_every=10, val_batches=1),

@@ -29,6 +29,10 @@ def test_step_gives_a_jpeg_frame_and_torques(model_file, tmp_path):
     episode = write_play_episode(tmp_path / "context.mcap", seconds=1.0)
     predictor = LearnedPredictor(model_file, context_episode=episode)
     assert predictor.name == "learned" and "model.pt" in predictor.model_id
+    # Until a command arrives, inference holds the pose the context ends in.
+    from hw_core.model.dataset import load_episode
+    ep = load_episode(episode, predictor.model.cfg.data, predictor.model.cfg.image_size)
+    np.testing.assert_allclose(predictor.start_q, ep["actions"][predictor.model.cfg.window - 2], rtol=1e-6)
     outputs = [predictor.step(np.full(8, 0.1 * k)) for k in range(4)]
     for out in outputs:
         assert out.frame_format == "jpeg" and (out.width, out.height) == (32, 32)

@@ -20,7 +20,7 @@ def window_inputs(cfg, batch: int, frames: int):
     t = torch.full((batch, frames), cfg.dynamics.context_noise_level)
     s = t.clone()
     t[:, -1], s[:, -1] = cfg.schedule.timesteps - 1, 0
-    return x, t, s, torch.randn(batch, frames, 8)
+    return x, t, s, torch.randn(batch, frames, 8 * cfg.dynamics.action_history)
 
 
 def test_tiny_shapes_and_counts():
@@ -120,6 +120,18 @@ def test_kept_context_features_give_the_whole_windows_numbers():
         latent_whole, tau_whole = whole.step(action)
         torch.testing.assert_close(latent_cached, latent_whole, rtol=1e-4, atol=1e-5)
         assert abs(tau_cached - tau_whole).max() < 1e-4
+
+
+def test_command_features_are_the_command_and_its_recent_rates():
+    from hw_core.model.dynamics import command_features
+
+    commands = torch.tensor([[0.0], [1.0], [3.0], [6.0]]).expand(4, 8)          # (L, 8)
+    features = command_features(commands, history=3, rate_hz=10.0)             # (L, 24)
+    assert features.shape == (4, 24)
+    torch.testing.assert_close(features[:, 0], commands[:, 0])
+    torch.testing.assert_close(features[:, 8], torch.tensor([0.0, 10.0, 20.0, 30.0]))   # (a_j − a_{j−1})·rate
+    torch.testing.assert_close(features[:, 16], torch.tensor([0.0, 0.0, 10.0, 20.0]))   # one step further back
+    assert command_features(commands, history=1, rate_hz=10.0) is commands
 
 
 def test_schedule_and_consistency_map():

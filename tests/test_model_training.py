@@ -19,8 +19,8 @@ def synthetic_window(cfg, batch: int = 4, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     frames, size = cfg.window, cfg.dynamics.latent_size
     latents = torch.nn.functional.normalize(torch.randn(batch, frames, 4, size, size, generator=g), dim=2)
-    actions = torch.randn(batch, frames, 8, generator=g)
-    torques = 0.5 * actions + latents.mean(dim=(3, 4)).repeat(1, 1, 2)
+    actions = torch.randn(batch, frames, 8 * cfg.dynamics.action_history, generator=g)
+    torques = 0.5 * actions[..., :8] + latents.mean(dim=(3, 4)).repeat(1, 1, 2)
     return latents, actions, torques
 
 

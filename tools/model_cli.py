@@ -28,7 +28,7 @@ def cmd_train(args) -> int:
     try:
         cfg = get_config(args.config)
         run_training(args.stage, cfg, args.data, out_dir=args.out, steps=args.steps, resume=args.resume,
-                     autoencoder=args.autoencoder, batch_size=args.batch_size,
+                     autoencoder=args.autoencoder, batch_size=args.batch_size, lr=args.lr,
                      torque_head=not args.no_torque_head, cache_dir=args.cache_dir, device=args.device)
     except (ModelConfigError, DatasetError, TrainingError, ModelFileError) as exc:
         return _error(str(exc))
@@ -61,7 +61,9 @@ def register(sub) -> None:
     train.add_argument("--autoencoder", type=Path, metavar="CKPT",
                        help="stage-1 checkpoint for the dynamics (default <out>/autoencoder.pt)")
     train.add_argument("--no-torque-head", action="store_true", help="train the vision-only variant")
-    train.add_argument("--batch-size", type=int, metavar="B")
+    train.add_argument("--batch-size", type=int, metavar="B", help="per process (default: the config's)")
+    train.add_argument("--lr", type=float, metavar="LR", help="learning rate after warm-up (default: the config's; "
+                                                              "also replaces a resumed run's)")
     train.add_argument("--device", help="cpu, cuda or cuda:N (default: the GPU if there is one)")
     train.add_argument("--cache-dir", type=Path, metavar="DIR",
                        help="dataset cache (default $HAPTICWORLD_CACHE or ~/.cache/hapticworld)")

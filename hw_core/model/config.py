@@ -86,10 +86,19 @@ class DynamicsConfig:
     # newest frame alone (the only frame whose output is used) — ~10× less up-path work.
     up_temporal_attention: bool = True
     emb_dim: int = 128                         # noise-level and action embedding width
-    action_hidden: tuple[int, ...] = (64, 128, 128)  # action MLP: N_JOINTS → … → emb_dim
+    action_hidden: tuple[int, ...] = (64, 128, 128)  # action MLP: N_JOINTS·action_history → … → emb_dim
+    # Commands each frame is conditioned on: its own and, for > 1, the rates of change over
+    # the action_history-1 steps before it. The follower's torque follows its tracking error,
+    # i.e. how fast the command moves, which one command alone does not tell.
+    action_history: int = 1
     dropout: float = 0.0
     torque_head: bool = True                   # False builds the vision-only variant
     torque_hidden: int = 64                    # hidden width of the torque MLP
+    # The head reads the frame's conditioning embedding (noise levels + command, summed as the
+    # FiLM layers see them) rather than the noise-level embedding alone: a direct path from the
+    # command, so the gravity/servo part of the torque need not wait for the zero-initialised
+    # residual branches to carry it.
+    torque_reads_action: bool = True
     context_noise_level: int = 15              # label of context frames at inference
     train_context_noise_max: int = 100         # training: context noised at t = s ∈ [1, this)
     train_steps: int = 1                       # step grid it is trained on (1: T-1 → 0 only)
@@ -152,6 +161,8 @@ class ModelConfig:
             bad("autoencoder.decoder_sample_steps", "must be in [1, decoder_train_steps]")
         if not 1 <= dyn.sample_steps <= dyn.train_steps:
             bad("dynamics.sample_steps", "must be in [1, train_steps]")
+        if dyn.action_history < 1:
+            bad("dynamics.action_history", "must be ≥ 1")
         if self.data.window < 2:
             bad("data.window", "needs at least one context frame and the newest")
         if not 0 < dyn.context_noise_level < dyn.train_context_noise_max <= self.schedule.timesteps:
@@ -209,7 +220,7 @@ def tiny() -> ModelConfig:
             latent_size=16, dim=16, mult=(1, 2), res_blocks=1, heads=2, head_dim=16,
             linear_attention_levels=(), spatial_attention_levels=(), temporal_attention_levels=(),
             middle_linear_attention=True, up_temporal_attention=False,
-            emb_dim=128, action_hidden=(64, 128, 128), torque_hidden=32),
+            emb_dim=128, action_hidden=(64, 128, 128), action_history=4, torque_hidden=32),
         train_autoencoder=TrainConfig(lr=3e-4, warmup_steps=200, batch_size=16, steps=6000,
                                       checkpoint_every=1000, val_every=500),
         train_dynamics=TrainConfig(lr=3e-4, warmup_steps=300, batch_size=8, steps=10000,

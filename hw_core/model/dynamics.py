@@ -81,7 +81,7 @@ class DynamicsModel(nn.Module):
         widths = [cfg.dim * m for m in cfg.mult]
         self.noise_embedding = NoiseLevelEmbedding(cfg.dim, cfg.emb_dim)
         # The facts' action MLP: action_dim → 64 → 128 → 128 → embedding, SiLU between.
-        self.action_embedding = mlp([N_JOINTS, *cfg.action_hidden, cfg.emb_dim])
+        self.action_embedding = mlp([N_JOINTS * cfg.action_history, *cfg.action_hidden, cfg.emb_dim])
         self.input = FrameConv(cfg.latent_channels, widths[0])
         self.down = nn.ModuleList()
         c = widths[0]
@@ -114,7 +114,8 @@ class DynamicsModel(nn.Module):
     def forward(self, x_t: torch.Tensor, t: torch.Tensor, s: torch.Tensor,
                 actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """x_t (B, T, C, H, W) noisy latents; t, s (B, T) noise levels per frame (context:
-        t = s); actions (B, T, 8) normalised commanded positions.
+        t = s); actions (B, T, 8·action_history) the frames' command features
+        (`command_features` of the normalised commanded positions).
         Returns v̂ (B, T', C, H, W) for the frames the up path runs on (T' = T, or 1 — the
         newest — without up-path temporal attention) and normalised torques (B, T, 8) for
         every frame (None without the head)."""
@@ -128,7 +129,7 @@ class DynamicsModel(nn.Module):
         h = self.middle(h, noise_emb, action_emb, frames)                    # (B·T, w_max, H, W)
         tau = None
         if self.torque_head is not None:
-            tau = self.torque_head(h, noise_emb).reshape(b, frames, -1)      # (B, T, 8)
+            tau = self.torque_head(h, self.head_embedding(noise_emb, action_emb)).reshape(b, frames, -1)  # (B, T, 8)
         if not self.cfg.up_temporal_attention:
             # Nothing after this mixes frames, and only the newest frame's v̂ is used.
             h, noise_emb, action_emb = (newest_frame(z, b, frames) for z in (h, noise_emb, action_emb))
@@ -136,6 +137,10 @@ class DynamicsModel(nn.Module):
             frames = 1
         v = self.up_path(h, skips, noise_emb, action_emb, frames)           # (B·T', C, H, W)
         return v.reshape(b, frames, c, height, width), tau
+
+    def head_embedding(self, noise_emb: torch.Tensor, action_emb: torch.Tensor) -> torch.Tensor:
+        """What the torque head reads beside the pooled features (see torque_reads_action)."""
+        return noise_emb + action_emb if self.cfg.torque_reads_action else noise_emb
 
     def up_path(self, h, skips, noise_emb, action_emb, frames: int) -> torch.Tensor:
         for level in self.up:
@@ -179,8 +184,27 @@ class DynamicsModel(nn.Module):
         window = torch.cat([context, h[:, None]], dim=1).flatten(0, 1)       # (B·T, w_max, H, W)
         h = newest_frame(self.middle.temporal(window, frames), b, frames)    # (B, w_max, H, W)
         h = self.middle.block2(h, noise_emb, action_emb)
-        tau = self.torque_head(h, noise_emb) if self.torque_head is not None else None
+        tau = (self.torque_head(h, self.head_embedding(noise_emb, action_emb))
+               if self.torque_head is not None else None)
         return self.up_path(h, skips, noise_emb, action_emb, 1), tau
+
+
+def command_features(commands: torch.Tensor, history: int, rate_hz: float) -> torch.Tensor:
+    """What each frame is conditioned on, from consecutive normalised commands (..., L, 8):
+    (..., L, 8·history) — frame j's command a_j, then (a_j − a_{j−1})·rate, …,
+    (a_{j−history+2} − a_{j−history+1})·rate. Before the first command the sequence is taken
+    to have rested there (the first command repeated), as a robot does before an episode."""
+    if history == 1:
+        return commands
+    length = commands.shape[-2]
+    rest = commands[..., :1, :].expand(*commands.shape[:-2], history - 1, commands.shape[-1])
+    padded = torch.cat([rest, commands], dim=-2)                        # (..., L + history-1, 8)
+    features = [commands]
+    for k in range(1, history):
+        newer = padded[..., history - k:history - k + length, :]           # a_{j-k+1}
+        older = padded[..., history - k - 1:history - k - 1 + length, :]   # a_{j-k}
+        features.append((newer - older) * rate_hz)
+    return torch.cat(features, dim=-1)
 
 
 def newest_frame(z: torch.Tensor, batch: int, frames: int) -> torch.Tensor:

@@ -92,8 +92,10 @@ def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, epis
         latents = runner.encode_frames(frames)
         tau_hat = np.full((n, 8), np.nan)
         for start in range(context, n, segment):
+            # the commands before the context too, as far back as a frame's conditioning reaches
+            first_command = max(0, start - context - runner.history)
             runner.set_context_latents(latents[start - context:start],
-                                       torch.from_numpy(actions[start - context:start]))
+                                       torch.from_numpy(actions[first_command:start]))
             for h in range(1, min(segment, n - start) + 1):
                 k = start + h - 1
                 latent, tau = runner.step(actions[k])

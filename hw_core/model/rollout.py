@@ -27,6 +27,7 @@ import torch
 
 from hw_core.model.autoencoder import l2_normalise
 from hw_core.model.dataset import frames_to_tensor_layout, tensor_layout_to_frames
+from hw_core.model.dynamics import command_features
 from hw_core.model.world_model import WorldModel
 
 
@@ -40,9 +41,13 @@ class WorldModelRunner:
         self.seed = self.cfg.seed if seed is None else seed
         self.device = next(model.parameters()).device
         self.generator = torch.Generator().manual_seed(self.seed)
+        # Commands kept: the context frames' and, before them, the history the newest context
+        # frames' conditioning reaches back to (dynamics.action_history − 1 more).
+        self.history = self.cfg.dynamics.action_history - 1
+        self.rate_hz = self.cfg.data.rate_hz
         self.latents = model.initial_latents.clone()           # (W-1, C, h, w)
-        self.actions = model.norm.actions(model.initial_actions.clone())  # (W-1, 8) normalised
-        self._initial = (self.latents.clone(), self.actions.clone())
+        self.commands = self._pad_commands(model.norm.actions(model.initial_actions.clone()))  # (H-1 + W-1, 8)
+        self._initial = (self.latents.clone(), self.commands.clone())
         self._features = None                                   # kept context features, (W-1, …)
         self._entering = None                                   # (latent, action) whose features are due
         self._levels = model.schedule.grid(self.cfg.dynamics.sample_steps)
@@ -58,28 +63,47 @@ class WorldModelRunner:
         return self.model.autoencoder.encode(images)
 
     def set_context(self, frames: np.ndarray, actions_q: np.ndarray) -> None:
-        """Start from recorded frames (K, H, W, 3) and their commands (K, 8). With fewer than
-        W-1 frames the first one is repeated before them (a robot at rest until then)."""
+        """Start from recorded frames (K, H, W, 3) and their commands (K, 8) — or more
+        commands than frames, the earlier ones being those before the first frame. With fewer
+        than W-1 frames the first one is repeated before them (a robot at rest until then)."""
         self.set_context_latents(self.encode_frames(frames), torch.as_tensor(actions_q, dtype=torch.float32))
 
     @torch.inference_mode()
     def set_context_latents(self, latents: torch.Tensor, actions_q: torch.Tensor) -> None:
-        latents, actions_q = latents[-self.context_frames:], actions_q[-self.context_frames:]
+        """Context latents (K, C, h, w) and commands (≥ K, 8) rad, as in `set_context`."""
+        if len(actions_q) < len(latents):
+            raise ValueError(f"{len(latents)} context frames but only {len(actions_q)} commands")
+        extra = len(actions_q) - len(latents)                  # commands before the first frame
+        latents = latents[-self.context_frames:]
         missing = self.context_frames - len(latents)
         if missing > 0:
             latents = torch.cat([latents[:1].expand(missing, *latents.shape[1:]), latents])
-            actions_q = torch.cat([actions_q[:1].expand(missing, -1), actions_q])
+            first = actions_q[extra:extra + 1]
+            actions_q = torch.cat([actions_q[:extra], first.expand(missing, -1), actions_q[extra:]])
         self.latents = latents.to(self.device).clone()
-        self.actions = self.model.norm.actions(actions_q.to(self.device).float())
-        self._initial = (self.latents.clone(), self.actions.clone())
+        self.commands = self._pad_commands(self.model.norm.actions(actions_q.to(self.device).float()))
+        self._initial = (self.latents.clone(), self.commands.clone())
         self._features = None
         self.generator.manual_seed(self.seed)
 
     def reset(self) -> None:
         """Back to the context last set (or the model's initial context), same noise seed."""
-        self.latents, self.actions = self._initial[0].clone(), self._initial[1].clone()
+        self.latents, self.commands = self._initial[0].clone(), self._initial[1].clone()
         self._features = None
         self.generator.manual_seed(self.seed)
+
+    def _pad_commands(self, commands: torch.Tensor) -> torch.Tensor:
+        """The last H-1 + W-1 of these normalised commands, the first repeated before them
+        where there are fewer (at rest before)."""
+        keep = self.history + self.context_frames
+        commands = commands[-keep:]
+        if len(commands) < keep:
+            commands = torch.cat([commands[:1].expand(keep - len(commands), -1), commands])
+        return commands
+
+    def _features_of(self, commands: torch.Tensor, frames: int) -> torch.Tensor:
+        """The conditioning of the last `frames` of these kept commands (frames, 8·H)."""
+        return command_features(commands, self.history + 1, self.rate_hz)[-frames:]
 
     # ------------------------------------------------------------------ stepping
     @torch.inference_mode()
@@ -87,9 +111,11 @@ class WorldModelRunner:
         """One world step from the newest command (8,) rad → (newest latent (C, h, w),
         its torque (8,) N·m, None for a vision-only model)."""
         model, schedule = self.model, self.model.schedule
-        action = model.norm.actions(torch.as_tensor(np.asarray(action_q, np.float32)).to(self.device))
-        actions = torch.cat([self.actions, action[None]])                        # (W, 8)
+        command = model.norm.actions(torch.as_tensor(np.asarray(action_q, np.float32)).to(self.device))
+        commands = torch.cat([self.commands, command[None]])                     # (H-1 + W, 8)
         frames = self.context_frames + 1
+        actions = self._features_of(commands, frames)                            # (W, 8·H)
+        action = actions[-1]
         noise = schedule.noise_like(torch.empty(self.latents.shape[1:]), self.generator).to(self.device)
         x = noise                                                                 # (C, h, w) at T-1
         context_level = self.cfg.dynamics.context_noise_level
@@ -108,7 +134,7 @@ class WorldModelRunner:
                     tau = tau_normalised[0, -1]                                    # (8,)
         latent = l2_normalise(x, dim=0)
         self.latents = torch.cat([self.latents[1:], latent[None]])
-        self.actions = actions[1:]
+        self.commands = commands[1:]
         if self.keep_context_features:
             self._entering = (latent, action)   # its features are computed with the next step's
         tau_nm = model.norm.torques_nm(tau).cpu().numpy().astype(np.float64) if tau is not None else None
@@ -122,7 +148,8 @@ class WorldModelRunner:
         label = torch.full((1,), context_level, dtype=torch.long, device=device)
         if self._features is None:                      # a new context: all its frames at once
             labels = label.expand(self.context_frames)
-            self._features = dynamics.context_features(self.latents, labels, self.actions)
+            self._features = dynamics.context_features(self.latents, labels,
+                                                       self._features_of(self.commands, self.context_frames))
             self._entering = None
         tau = None
         for i, (t_level, s_level) in enumerate(zip(self._levels[:-1], self._levels[1:])):

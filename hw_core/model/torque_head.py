@@ -1,10 +1,11 @@
 """The torque readout: 8 joint torques per frame from the dynamics' widest mid-stack features.
 
 For every frame of the window: average-pool the middle block's features over the latent's
-locations, append that frame's noise-level embedding (so the head knows whether it looks at a
-clean-ish context frame or at the frame being generated), and map them through a small MLP to
-8 normalised torques. It is a readout: a few hundred K parameters on a ~34 M model, one pooled
-vector per frame, so it adds almost nothing to a step.
+locations, append that frame's embedding — its noise levels (so the head knows whether it
+looks at a clean-ish context frame or at the frame being generated), plus, by default, its
+command (`torque_reads_action`) — and map them through a small MLP to 8 normalised torques.
+It is a readout: a few hundred K parameters on a ~34 M model, one pooled vector per frame,
+so it adds almost nothing to a step.
 """
 
 from __future__ import annotations
@@ -24,6 +25,6 @@ class TorqueHead(nn.Module):
         self.mlp = mlp([feature_channels + emb_dim, hidden, hidden, n_out])
 
     def forward(self, features: torch.Tensor, noise_emb: torch.Tensor) -> torch.Tensor:
-        # features (N, C, H, W) mid-stack, N = B·T frames; noise_emb (N, E) → (N, 8)
+        # features (N, C, H, W) mid-stack, N = B·T frames; noise_emb (N, E) the frame's embedding → (N, 8)
         pooled = self.feature_norm(features.mean(dim=(2, 3)))          # (N, C)
         return self.mlp(torch.cat([pooled, noise_emb], dim=1))

@@ -36,6 +36,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from hw_core.model.config import DynamicsConfig, ModelConfig, TrainConfig
 from hw_core.model.dataset import PlayDataset, frames_to_tensor_layout
+from hw_core.model.dynamics import command_features
 from hw_core.model.progress import ProgressBar, plot_learning_curves
 from hw_core.model.schedule import NoiseSchedule
 from hw_core.model.world_model import (
@@ -234,6 +235,11 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
     if resume_payload is not None:
         optimizer.load_state_dict(resume_payload["optimizer"])
         scheduler.load_state_dict(resume_payload["scheduler"])
+        # The learning rate is this run's (a resumed run may be given another with --lr).
+        scheduler.base_lrs = [train_cfg.lr] * len(optimizer.param_groups)
+        for group in optimizer.param_groups:
+            group["initial_lr"] = train_cfg.lr
+            group["lr"] = train_cfg.lr * min(1.0, (scheduler.last_epoch + 1) / warmup)
         step = int(resume_payload["step"])
         history = resume_payload.get("history", history)
     val_batches = batches.val_batches(train_cfg.val_batches) if train_cfg.val_every else []
@@ -332,6 +338,7 @@ def _autoencoder_state(payload: dict) -> dict:
 def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Path | str | None = None,
                  steps: int | None = None, resume: Path | str | None = None,
                  autoencoder: Path | str | None = None, batch_size: int | None = None,
+                 lr: float | None = None,
                  torque_head: bool = True, cache_dir: Path | str | None = None,
                  device: str | None = None, show_progress: bool = True) -> Path:
     """Everything `hapticworld train` does; returns the checkpoint written."""
@@ -357,6 +364,8 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
     train_cfg = cfg.train_autoencoder if stage == "autoencoder" else cfg.train_dynamics
     if batch_size:
         train_cfg = dataclasses.replace(train_cfg, batch_size=batch_size)
+    if lr:
+        train_cfg = dataclasses.replace(train_cfg, lr=lr)
     steps = steps or train_cfg.steps
 
     # Rank 0 builds the cache first so that ranks never write it at once.
@@ -396,7 +405,8 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
         latents = encode_all(model, dataset.frames, ctx.device)
         set_initial_context(model, dataset, latents)
         norm = model.norm
-        actions = norm.actions(torch.from_numpy(dataset.actions).to(ctx.device))
+        actions = episode_command_features(norm.actions(torch.from_numpy(dataset.actions).to(ctx.device)),
+                                           dataset, cfg)
         torques = norm.torques(torch.from_numpy(dataset.torques).to(ctx.device))
         batches = WindowBatches(latents, actions, torques, dataset.window_starts("train", cfg.window),
                                 dataset.window_starts("val", cfg.window), cfg.window,
@@ -409,6 +419,16 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
             + (f" and {out_dir / 'model.pt'}" if stage == "dynamics" else ""))
     ctx.barrier()
     return out_dir / f"{stage}.pt"
+
+
+def episode_command_features(actions: torch.Tensor, dataset: PlayDataset, cfg: ModelConfig) -> torch.Tensor:
+    """Normalised commands of every row (N, 8) → each row's conditioning (N, 8·history),
+    episode by episode: a frame's history never reaches into the episode before it."""
+    history = cfg.dynamics.action_history
+    if history == 1:
+        return actions
+    return torch.cat([command_features(actions[start:start + length], history, cfg.data.rate_hz)
+                      for start, length in zip(dataset.starts, dataset.lengths)])
 
 
 def with_autoencoder_of(cfg: ModelConfig, ae_cfg: ModelConfig, ae_path: Path) -> ModelConfig:

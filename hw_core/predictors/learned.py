@@ -115,6 +115,12 @@ class LearnedPredictor(Predictor):
         self.runner.set_context(image[None], q[None].astype(np.float32))
         self._last_action = q
 
+    @property
+    def start_q(self) -> np.ndarray:
+        """Where the context leaves the arm (8,) rad: what inference steps with until the
+        first command arrives, so the model's world does not jump to another pose."""
+        return self._last_action.copy()
+
     # ------------------------------------------------------------------ the interface
     def reset(self) -> None:
         self.runner.reset()
