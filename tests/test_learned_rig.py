@@ -146,11 +146,11 @@ def test_demo_presses_the_board_inside_the_shipped_model_and_the_leader_feels_it
     press_dir = (target - home) / np.linalg.norm(target - home)
     felt_free = np.array([b["tau"] for b in window("/leader/torque_cmd", 1.0, 3.8)])
     felt_held = np.array([b["tau"] for b in window("/leader/torque_cmd", 7.5, 11.5)])
-    assert np.mean(-(felt_held @ press_dir)) > 0.05, output[-2000:]
-    assert np.abs(felt_held[:, :4]).mean() > 2 * np.abs(felt_free[:, :4]).mean(), output[-2000:]
+    assert np.mean(-(felt_held @ press_dir)) > 0.5, output[-2000:]
+    assert np.abs(felt_held[:, :4]).mean() > 3 * np.abs(felt_free[:, :4]).mean(), output[-2000:]
 
 
-EFFORT_RATIO = 2.0
+EFFORT_RATIO = 3.0
 
 
 def load_demo_hand(key):

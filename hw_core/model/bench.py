@@ -99,7 +99,8 @@ def training_samples_per_s(cfg: ModelConfig, steps: int = 6, warmup: int = 2) ->
     window, size, channels = cfg.window, cfg.dynamics.latent_size, cfg.dynamics.latent_channels
     rows = 64 + window
     latents = torch.nn.functional.normalize(torch.randn(rows, channels, size, size), dim=1)
-    batches = WindowBatches(latents, torch.randn(rows, 8), torch.randn(rows, 8), np.arange(64),
+    features = torch.randn(rows, 8 * cfg.dynamics.action_history)  # per-frame command features
+    batches = WindowBatches(latents, features, torch.randn(rows, 8), np.arange(64),
                             np.zeros(0, np.int64), window, cfg.train_dynamics.batch_size, torch.device("cpu"), 0)
     train_cfg = dataclasses.replace(cfg.train_dynamics, val_every=0, log_every=10**9, checkpoint_every=10**9)
     ctx = DistributedContext()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from hw_core.model.blocks import mlp
 from hw_core.model.config import N_JOINTS
@@ -26,5 +27,18 @@ class TorqueHead(nn.Module):
 
     def forward(self, features: torch.Tensor, noise_emb: torch.Tensor) -> torch.Tensor:
         # features (N, C, H, W) mid-stack, N = B·T frames; noise_emb (N, E) the frame's embedding → (N, 8)
-        pooled = self.feature_norm(features.mean(dim=(2, 3)))          # (N, C)
-        return self.mlp(torch.cat([pooled, noise_emb], dim=1))
+        norm = self.feature_norm
+        pooled = F.layer_norm(features.mean(dim=(2, 3)), norm.normalized_shape, norm.weight, norm.bias, norm.eps)
+        x = torch.cat([pooled, noise_emb], dim=1)                           # (N, C + E)
+        # The MLP's layers applied as functions: at batch 1 the module-call overhead of five
+        # tiny layers would be most of the head's cost.
+        linears = self.linears
+        for i, layer in enumerate(linears):
+            x = F.linear(x, layer.weight, layer.bias)
+            if i < len(linears) - 1:
+                x = F.silu(x)
+        return x
+
+    @property
+    def linears(self) -> list[nn.Linear]:
+        return [m for m in self.mlp if isinstance(m, nn.Linear)]
