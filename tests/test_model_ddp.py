@@ -34,7 +34,8 @@ def _worker(rank: int, world_size: int, port: int, out_dir: str) -> None:
         g = torch.Generator().manual_seed(100 + rank)
         rows = 24
         latents = torch.nn.functional.normalize(torch.randn(rows, 4, 8, 8, generator=g), dim=1)
-        batches = WindowBatches(latents, torch.randn(rows, 8, generator=g), torch.randn(rows, 8, generator=g),
+        features = torch.randn(rows, 8 * cfg.dynamics.action_history, generator=g)  # command features
+        batches = WindowBatches(latents, features, torch.randn(rows, 8, generator=g),
                                 np.arange(rows - cfg.window), np.zeros(0, np.int64), cfg.window, 2,
                                 ctx.device, seed=rank)
         torch.manual_seed(rank)  # and different noise per rank

@@ -13,6 +13,7 @@ With `bus.py`, the only module importing python-can.
 """
 
 import logging
+import signal
 import threading
 import time
 import uuid
@@ -178,10 +179,16 @@ def run_emulated_arm(
     on_ready=None,
 ) -> EmulatorServer:
     """Open `bus_config` and serve an emulated arm on it in this thread until `duration_s` has
-    passed or Ctrl-C (KeyboardInterrupt ends it normally). `on_ready()` is called once the bus is
-    open. Returns the server, for its counts."""
+    passed, Ctrl-C or SIGTERM. `on_ready()` is called once the bus is open. Returns the server,
+    for its counts.
+
+    In the main thread the signals only ask the loop to stop (it looks at every step, ≤ 1 ms):
+    an exception raised inside the bus library's receive could leave the bus half shut."""
     bus = open_can_bus(bus_config)
     server = EmulatorServer(bus, emulator if emulator is not None else ArmEmulator(), step_hz=step_hz)
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, lambda *_: server.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         if on_ready is not None:
             on_ready()
@@ -189,6 +196,8 @@ def run_emulated_arm(
     except KeyboardInterrupt:
         pass
     finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         bus.shutdown()
     return server
 
