@@ -104,11 +104,12 @@ class DynamicsModel(nn.Module):
         """Whether everything before the middle's temporal attention is per-frame (no
         temporal attention in the down levels or the up path): then a context frame's
         features up to there are a function of that frame alone and can be kept from step to
-        step (`context_features` / `step_newest`), so a step computes them for one frame."""
+        step (`context_features` / `finish_newest`), so a step computes them for one frame."""
         return not self.cfg.temporal_attention_levels and not self.cfg.up_temporal_attention
 
     def embed(self, t: torch.Tensor, s: torch.Tensor, actions: torch.Tensor):
-        """t, s (N,) levels; actions (N, 8) normalised → noise and action embeddings (N, E)."""
+        """t, s (N,) levels; actions (N, 8·action_history) command features → noise and
+        action embeddings (N, E)."""
         return self.noise_embedding(t, s), self.action_embedding(actions)
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor, s: torch.Tensor,
@@ -161,23 +162,16 @@ class DynamicsModel(nn.Module):
 
     def context_features(self, latents: torch.Tensor, t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Context frames' features, to keep: latents (N, C, H, W), labels t (N,) (t = s),
-        actions (N, 8) normalised → (N, w_max, H, W)."""
+        actions (N, 8·action_history) command features → (N, w_max, H, W)."""
         noise_emb, action_emb = self.embed(t, t, actions)
         return self.frame_features(latents, noise_emb, action_emb)[0]
 
-    def step_newest(self, context: torch.Tensor, x_t: torch.Tensor, t: torch.Tensor, s: torch.Tensor,
-                    action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """`forward` for the newest frame of a window whose context frames' features are
-        kept: context (B, T-1, w_max, H, W) from `context_features`; x_t (B, C, H, W) the
-        newest frame, t, s (B,), action (B, 8). Returns v̂ (B, C, H, W) and torques (B, 8)
-        of the newest frame — the same numbers as `forward`'s newest frame."""
-        noise_emb, action_emb = self.embed(t, s, action)
-        h, skips = self.frame_features(x_t, noise_emb, action_emb)
-        return self.finish_newest(context, h, skips, noise_emb, action_emb)
-
     def finish_newest(self, context, h, skips, noise_emb, action_emb):
-        """The rest of `step_newest` from the newest frame's `frame_features` (h, skips) and
-        embeddings: the middle's temporal attention over the window, then that frame alone."""
+        """`forward` for the newest frame of a window whose context frames' features are kept:
+        context (B, T-1, w_max, H, W) from `context_features`; the newest frame's
+        `frame_features` (h (B, w_max, H, W), skips) and embeddings (B, E). The middle's
+        temporal attention over the window, then that frame alone → v̂ (B, C, H, W) and
+        torques (B, 8): the same numbers as `forward`'s newest frame."""
         if not self.context_cacheable:
             raise RuntimeError("kept context features need a dynamics config without down/up temporal attention")
         b, frames = context.shape[0], context.shape[1] + 1

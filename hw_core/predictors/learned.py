@@ -10,9 +10,9 @@ Inference runs on the CPU under `torch.inference_mode`, with torch's thread coun
 the machine: one core less than this process may use (at least 1, at most 4). At batch 1 the
 ops are small, and torch's worker threads wait for each other at every op: when another
 process holds one of their cores (the CAN loop at 500 Hz, haptics, the camera), a step
-stalls. Measured on a 2-core machine with one core busy: 2 threads, tiny step p99 ≈ 1.9 s;
-1 thread, p99 ≈ 66 ms. So a 2-core rig runs the model on 1 thread and leaves the other
-core to the rig; `threads` overrides it.
+stalls. Measured on a 2-core machine with one core busy (with the earlier, 42 ms tiny):
+2 threads, step p99 ≈ 1.9 s; 1 thread, p99 ≈ 66 ms. So a 2-core rig runs the model on 1
+thread and leaves the other core to the rig; `[inference.learned] threads` overrides it.
 """
 
 from __future__ import annotations
