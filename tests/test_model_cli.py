@@ -7,6 +7,7 @@ import argparse
 import json
 
 import pytest
+import torch
 
 from hw_core.model import evaluate as evaluate_module
 from tests.test_model_data import micro_config, one_torch_thread, write_play_directory  # noqa: F401 (fixture)
@@ -48,6 +49,17 @@ def test_train_both_stages_resume_and_eval(workspace, capsys):
     assert checkpoint["step"] == 6 and "optimizer" in checkpoint and checkpoint["normalisation"]
     assert "optimizer" not in read_checkpoint(out / "model.pt")  # the inference file stays small
 
+    # Fine-tuning: a new run from the model file's weights and normalisation, step count from 0.
+    tuned = root / "tuned"
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(tuned), "--cache-dir", str(cache),
+                "--init", str(out / "model.pt"), "--steps", "2"]) == 0
+    assert "fine-tuning" in capsys.readouterr().err
+    start, finetuned = read_checkpoint(out / "model.pt"), read_checkpoint(tuned / "dynamics.pt")
+    assert finetuned["step"] == 2 and finetuned["config"] == start["config"]
+    assert finetuned["normalisation"] == start["normalisation"]
+    assert all(torch.equal(start["state_dict"][k], v)  # the frozen autoencoder is the model's own
+               for k, v in finetuned["state_dict"].items() if k.startswith("autoencoder."))
+
     capsys.readouterr()
     assert run(["eval", str(data), "--model", str(out / "model.pt"), "--json", "--out", str(root / "eval"),
                 "--cache-dir", str(cache)]) == 0
@@ -76,6 +88,14 @@ def test_errors_name_what_to_fix(workspace, tmp_path, capsys, monkeypatch):
                 "--cache-dir", str(root / "cache")]) == 2
     err = capsys.readouterr().err
     assert "autoencoder.pt does not exist" in err and "hapticworld train autoencoder" in err
+    # --init is a stage-2 start from a whole model.
+    assert run(["train", "autoencoder", "--config", str(config), "--data", str(data), "--out", str(tmp_path / "ae"),
+                "--cache-dir", str(root / "cache"), "--steps", "1"]) == 0
+    ae = tmp_path / "ae" / "autoencoder.pt"
+    assert run(["train", "dynamics", "--data", str(data), "--init", str(ae), "--cache-dir", str(root / "cache")]) == 2
+    assert "give it as --autoencoder" in capsys.readouterr().err
+    assert run(["train", "autoencoder", "--data", str(data), "--init", str(ae)]) == 2
+    assert "--init starts a new stage-2 run" in capsys.readouterr().err
     # eval without --model falls back to the shipped model, and says how to make it if missing.
     monkeypatch.setattr(evaluate_module, "DEFAULT_MODEL", tmp_path / "models" / "tiny" / "model.pt")
     assert run(["eval", str(data), "--cache-dir", str(root / "cache")]) == 2

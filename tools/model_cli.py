@@ -2,6 +2,7 @@
 
     hapticworld train autoencoder --config tiny --data DIR [--out DIR] [--steps N] [--resume CKPT]
     hapticworld train dynamics    --config tiny --data DIR [--autoencoder CKPT] [--no-torque-head]
+    hapticworld train dynamics    --data DIR --init models/tiny/model.pt     (fine-tune a model)
     hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes val|all]
 
 Several GPUs (or CPU processes): `torchrun --nproc-per-node N -m tools.cli train dynamics …`.
@@ -28,7 +29,7 @@ def cmd_train(args) -> int:
     try:
         cfg = get_config(args.config)
         run_training(args.stage, cfg, args.data, out_dir=args.out, steps=args.steps, resume=args.resume,
-                     autoencoder=args.autoencoder, batch_size=args.batch_size, lr=args.lr,
+                     autoencoder=args.autoencoder, init=args.init, batch_size=args.batch_size, lr=args.lr,
                      torque_head=not args.no_torque_head, cache_dir=args.cache_dir, device=args.device)
     except (ModelConfigError, DatasetError, TrainingError, ModelFileError) as exc:
         return _error(str(exc))
@@ -60,6 +61,9 @@ def register(sub) -> None:
     train.add_argument("--resume", type=Path, metavar="CKPT", help="continue from <out>/<stage>.pt")
     train.add_argument("--autoencoder", type=Path, metavar="CKPT",
                        help="stage-1 checkpoint for the dynamics (default <out>/autoencoder.pt)")
+    train.add_argument("--init", type=Path, metavar="M",
+                       help="dynamics only: start from this model file's weights and normalisation "
+                            "(fine-tuning, e.g. models/tiny/model.pt on new recordings); a fresh optimiser")
     train.add_argument("--no-torque-head", action="store_true", help="train the vision-only variant")
     train.add_argument("--batch-size", type=int, metavar="B", help="per process (default: the config's)")
     train.add_argument("--lr", type=float, metavar="LR", help="learning rate after warm-up (default: the config's; "

@@ -337,16 +337,26 @@ def _autoencoder_state(payload: dict) -> dict:
 
 def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Path | str | None = None,
                  steps: int | None = None, resume: Path | str | None = None,
-                 autoencoder: Path | str | None = None, batch_size: int | None = None,
-                 lr: float | None = None,
+                 autoencoder: Path | str | None = None, init: Path | str | None = None,
+                 batch_size: int | None = None, lr: float | None = None,
                  torque_head: bool = True, cache_dir: Path | str | None = None,
                  device: str | None = None, show_progress: bool = True) -> Path:
     """Everything `hapticworld train` does; returns the checkpoint written."""
     if stage not in STAGES:
         raise TrainingError(f"unknown stage {stage!r} (stages: {', '.join(STAGES)})")
     out_dir = Path(out_dir) if out_dir is not None else Path("runs") / "model" / cfg.name
+    if init is not None and (stage != "dynamics" or resume is not None or autoencoder is not None):
+        raise TrainingError("--init starts a new stage-2 run from a model file's weights: it is for "
+                            "`train dynamics`, without --resume or --autoencoder (the model file has both parts)")
     ctx = setup_distributed(device)
-    resume_payload = None
+    resume_payload = init_payload = None
+    if init is not None:
+        init_payload = read_checkpoint(init)
+        if init_payload.get("stage", "world_model") == "autoencoder":
+            raise TrainingError(f"--init {init}: a stage-1 (autoencoder) checkpoint; give it as --autoencoder")
+        cfg = ModelConfig.from_dict(init_payload["config"])  # fine-tuning keeps the model's shapes
+        if not torque_head:
+            raise TrainingError("--init keeps the model's torque head; --no-torque-head needs a new run")
     if resume is not None:
         resume_payload = read_checkpoint(resume)
         if resume_payload.get("stage") != stage:
@@ -356,7 +366,7 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
     elif stage == "dynamics" and not torque_head:
         cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, torque_head=False))
     ae_payload = ae_path = None
-    if stage == "dynamics" and resume_payload is None:
+    if stage == "dynamics" and resume_payload is None and init_payload is None:
         ae_path = Path(autoencoder) if autoencoder is not None else out_dir / "autoencoder.pt"
         ae_payload = read_checkpoint(ae_path, hint=f"train stage 1 first: hapticworld train autoencoder "
                                                    f"--config {cfg.name} --data {data_dir} --out {out_dir}")
@@ -386,6 +396,12 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
         if resume_payload.get("data_fingerprint") != dataset.fingerprint and ctx.is_main:
             log(f"warning: {resume} was trained on other data (fingerprint "
                 f"{resume_payload.get('data_fingerprint', '?')[:12]}, this data {dataset.fingerprint[:12]})")
+    elif init_payload is not None:
+        # Weights and normalisation of the model; a fresh optimiser, warm-up and step count.
+        model.load_state_dict(init_payload["state_dict"])
+        if ctx.is_main:
+            log(f"fine-tuning {init} (step {init_payload.get('step', 0)}, data "
+                f"{init_payload.get('data_fingerprint', '?')[:12]}) on {dataset.fingerprint[:12]}")
     else:
         model.norm.set(dataset.normalisation().as_dict())
     model.data_fingerprint = dataset.fingerprint
