@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -101,3 +102,27 @@ def test_errors_name_what_to_fix(workspace, tmp_path, capsys, monkeypatch):
     assert run(["eval", str(data), "--cache-dir", str(root / "cache")]) == 2
     err = capsys.readouterr().err
     assert "models/tiny/model.pt does not exist" in err and "hapticworld train" in err
+
+
+def test_commands_only_baseline_learns_the_servo_torque(workspace, tmp_path, capsys):
+    """The fixture's torque is a servo term on the command's recent change plus a term of the
+    position: a history of commands predicts it far better than the torques' mean does."""
+    root, data, _ = workspace
+    held = write_play_directory(tmp_path / "held", count=2, seconds=7.0)
+    common = ["--data", str(data), "--eval", str(held), "--cache-dir", str(root / "cache"), "--json"]
+    assert run(["baseline", *common, "--history", "4", "--steps", "800"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["history"] == 4 and result["episodes"] == 2 and len(result["torque_nrmse_per_joint_pct"]) == 8
+
+    from hw_core.model.dataset import PlayDataset
+    from hw_core.model.evaluate import torque_figures
+    cfg = micro_config()
+    train = PlayDataset.from_directory(data, cfg.data, cfg.image_size, root / "cache")
+    evaluated = PlayDataset.from_directory(held, cfg.data, cfg.image_size, root / "cache")
+    mean = train.torques[train.rows("train")].mean(0)
+    measured = [evaluated.episode(n)["torques"] for n in evaluated.names]
+    constant = torque_figures([(m, np.tile(mean, (len(m), 1)).astype(float)) for m in measured])
+    assert result["torque_rmse_nm"] < 0.5 * constant["torque_rmse_nm"]
+
+    assert run(["baseline", *common, "--history", "0"]) == 2
+    assert "--history 0" in capsys.readouterr().err

@@ -4,6 +4,7 @@
     hapticworld train dynamics    --config tiny --data DIR [--autoencoder CKPT] [--no-torque-head]
     hapticworld train dynamics    --data DIR --init models/tiny/model.pt     (fine-tune a model)
     hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes val|all]
+    hapticworld baseline --data TRAIN_DIR --eval DIR [--history 8] [--json]   (commands-only torque)
 
 Several GPUs (or CPU processes): `torchrun --nproc-per-node N -m tools.cli train dynamics …`.
 """
@@ -51,6 +52,20 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_baseline(args) -> int:
+    from hw_core.model.baseline import command_baseline, format_baseline
+    from hw_core.model.dataset import DatasetError
+    from hw_core.model.evaluate import EvaluationError
+
+    try:
+        result = command_baseline(args.data, args.eval, history=args.history, steps=args.steps,
+                                  episodes=args.episodes, cache_dir=args.cache_dir, show_progress=not args.json)
+    except (DatasetError, EvaluationError) as exc:
+        return _error(str(exc))
+    print(json.dumps(result) if args.json else format_baseline(result))
+    return 0
+
+
 def register(sub) -> None:
     train = sub.add_parser("train", help="train the world model: stage 1 autoencoder, stage 2 dynamics + torque head")
     train.add_argument("stage", choices=("autoencoder", "dynamics"))
@@ -84,3 +99,15 @@ def register(sub) -> None:
     ev.add_argument("--max-episodes", type=int, metavar="N")
     ev.add_argument("--cache-dir", type=Path, metavar="DIR")
     ev.set_defaults(func=cmd_eval)
+
+    base = sub.add_parser("baseline", help="commands-only torque baseline: an MLP from the command history "
+                                           "to the torque, scored as eval scores a world model")
+    base.add_argument("--data", required=True, type=Path, metavar="DIR", help="training episodes (*.mcap)")
+    base.add_argument("--eval", required=True, type=Path, metavar="DIR", help="held-out episodes (*.mcap)")
+    base.add_argument("--history", type=int, default=8, metavar="N", help="commands per step's features (default 8)")
+    base.add_argument("--steps", type=int, default=6000, metavar="N", help="optimiser steps (default 6000)")
+    base.add_argument("--episodes", choices=("val", "all"), default="all",
+                      help="every episode of the --eval folder (default) or its held-out split")
+    base.add_argument("--json", action="store_true", help="print one JSON object")
+    base.add_argument("--cache-dir", type=Path, metavar="DIR")
+    base.set_defaults(func=cmd_baseline)

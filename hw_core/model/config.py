@@ -220,7 +220,7 @@ def tiny() -> ModelConfig:
             latent_size=16, dim=16, mult=(1, 2), res_blocks=1, heads=2, head_dim=16,
             linear_attention_levels=(), spatial_attention_levels=(), temporal_attention_levels=(),
             middle_linear_attention=True, up_temporal_attention=False,
-            emb_dim=128, action_hidden=(64, 128, 128), action_history=4, torque_hidden=32),
+            emb_dim=128, action_hidden=(64, 128, 128), action_history=8, torque_hidden=32),
         train_autoencoder=TrainConfig(lr=3e-4, warmup_steps=200, batch_size=16, steps=6000,
                                       checkpoint_every=1000, val_every=500),
         train_dynamics=TrainConfig(lr=3e-4, warmup_steps=300, batch_size=8, steps=10000,

@@ -76,9 +76,7 @@ def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, epis
     runner = WorldModelRunner(model)
     has_torque = model.has_torque_head
 
-    squared_error = np.zeros(8)
-    predicted_steps = 0
-    nrmse_rows = []                                    # (episodes, 8), NaN where the peak is tiny
+    torque_series = []                                 # (measured, predicted) per episode
     psnr_at = {h: [] for h in horizons}
     plot_series = None
     for index, name in enumerate(names):
@@ -104,13 +102,7 @@ def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, epis
                 if h in psnr_at:
                     psnr_at[h].append(psnr(runner.decode(latent), frames[k]))
         if has_torque:
-            predicted = ~np.isnan(tau_hat[:, 0])
-            error = tau_hat[predicted] - torques[predicted]
-            squared_error += (error ** 2).sum(0)
-            predicted_steps += int(predicted.sum())
-            rmse = np.sqrt((error ** 2).mean(0))
-            peak = np.abs(torques).max(0)
-            nrmse_rows.append(np.where(peak >= MIN_PEAK_NM, rmse / np.maximum(peak, 1e-12), np.nan))
+            torque_series.append((torques, tau_hat))
             if plot_series is None:
                 plot_series = (name, torques, tau_hat)
     if not psnr_at[min(horizons)]:
@@ -125,25 +117,45 @@ def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, epis
         "episodes": len(names),
         "episode_split": episodes,
         "rollout_segment_steps": segment,
-        "steps_predicted": predicted_steps,
+        "steps_predicted": int(sum((~np.isnan(p[:, 0])).sum() for _, p in torque_series)),
         "psnr_db": {str(h): (float(np.mean(v)) if v else None) for h, v in psnr_at.items()},
         "psnr_samples": {str(h): len(v) for h, v in psnr_at.items()},
     }
-    if has_torque and predicted_steps:
-        per_joint = np.sqrt(squared_error / predicted_steps)
-        with np.errstate(all="ignore"):
-            nrmse = np.nanmean(np.array(nrmse_rows), axis=0) * 100
-        result.update({
-            "torque_rmse_nm": float(np.sqrt(squared_error.sum() / (predicted_steps * 8))),
-            "torque_rmse_per_joint_nm": [float(v) for v in per_joint],
-            "torque_nrmse_per_joint_pct": [None if np.isnan(v) else float(v) for v in nrmse],
-            "torque_nrmse_mean_pct": float(np.nanmean(nrmse)) if np.any(~np.isnan(nrmse)) else None,
-        })
+    if has_torque:
+        result.update(torque_figures(torque_series))
     if plot_series is not None:
         out = Path(out_dir) if out_dir is not None else Path("runs") / "eval"
         result["plot"] = str(plot_torques(*plot_series, cfg.data.rate_hz,
                                           out / f"torque_{Path(plot_series[0]).stem}.png"))
     return result
+
+
+def torque_figures(series: list[tuple[np.ndarray, np.ndarray]]) -> dict:
+    """The torque figures of (measured, predicted) episode pairs, each (n, 8) N·m, predicted
+    NaN on the steps not predicted: RMSE over every predicted step and joint, per joint, and
+    per joint normalised by the joint's peak |τ| in the episode (all its steps), averaged over
+    episodes (null for a joint whose peak is always below MIN_PEAK_NM). {} if nothing predicted."""
+    squared_error, steps, nrmse_rows = np.zeros(8), 0, []
+    for measured, predicted in series:
+        rows = ~np.isnan(predicted[:, 0])
+        if not rows.any():
+            continue
+        error = predicted[rows] - measured[rows]
+        squared_error += (error ** 2).sum(0)
+        steps += int(rows.sum())
+        rmse = np.sqrt((error ** 2).mean(0))
+        peak = np.abs(measured).max(0)
+        nrmse_rows.append(np.where(peak >= MIN_PEAK_NM, rmse / np.maximum(peak, 1e-12), np.nan))
+    if not steps:
+        return {}
+    with np.errstate(all="ignore"):
+        nrmse = np.nanmean(np.array(nrmse_rows), axis=0) * 100
+    return {
+        "torque_rmse_nm": float(np.sqrt(squared_error.sum() / (steps * 8))),
+        "torque_rmse_per_joint_nm": [float(v) for v in np.sqrt(squared_error / steps)],
+        "torque_nrmse_per_joint_pct": [None if np.isnan(v) else float(v) for v in nrmse],
+        "torque_nrmse_mean_pct": float(np.nanmean(nrmse)) if np.any(~np.isnan(nrmse)) else None,
+    }
 
 
 def plot_torques(name: str, measured: np.ndarray, predicted: np.ndarray, rate_hz: float, path: Path) -> Path:
@@ -198,4 +210,5 @@ def format_report(result: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["DEFAULT_MODEL", "DatasetError", "EvaluationError", "ModelFileError", "evaluate", "format_report", "psnr"]
+__all__ = ["DEFAULT_MODEL", "DatasetError", "EvaluationError", "ModelFileError", "evaluate", "format_report", "psnr",
+           "torque_figures"]
