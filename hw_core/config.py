@@ -89,6 +89,10 @@ class HandConfig:
     # script "pose": from home to target (8 joints each, rad) and back, timed by press_*.
     home: list[float] = field(default_factory=list)    # [] = plant.json's home; also the start pose
     target: list[float] = field(default_factory=list)
+    # The hand's grip per joint (8 each, N·m/rad and N·m·s/rad); [] = plant.json's. A firmer
+    # gripper grip holds the trigger where the operator closed it against the rendered torque.
+    stiffness: list[float] = field(default_factory=list)
+    damping: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -308,9 +312,13 @@ class TaskConfig:
                 bad(f"[{role}] follow", "must be leader or command")
             if arm.hand.script not in ("sine", "press", "pose", "none"):
                 bad(f"[{role}.hand] script", "must be sine, press, pose or none")
-            for key, pose in (("home", arm.hand.home), ("target", arm.hand.target)):
+            for key, pose in (("home", arm.hand.home), ("target", arm.hand.target),
+                              ("stiffness", arm.hand.stiffness), ("damping", arm.hand.damping)):
                 if len(pose) not in (0, N_JOINTS):
                     bad(f"[{role}.hand] {key}", f"expected {N_JOINTS} numbers (or none), got {len(pose)}")
+            for key in ("stiffness", "damping"):
+                if any(v < 0 for v in getattr(arm.hand, key)):
+                    bad(f"[{role}.hand] {key}", "must not be negative")
             if arm.hand.script == "pose" and not arm.hand.target:
                 bad(f"[{role}.hand] target", f"script pose needs a target pose ({N_JOINTS} numbers)")
             one_press = 2 * arm.hand.press_ramp_s + arm.hand.press_hold_s

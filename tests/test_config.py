@@ -42,6 +42,8 @@ def test_missing_task_names_the_file_and_lists_tasks():
     ("[feedback]\nenabled = \"yes\"\n", r"\[feedback\] enabled: expected true or false"),
     ("[inference.learned]\nthreads = -1\n", r"\[inference.learned\] threads: must be 0"),
     ("[leader.hand]\npress_repeat_s = 1.0\n", r"\[leader.hand\] press_repeat_s: must be 0 \(once\) or ≥ one press"),
+    ("[leader.hand]\nstiffness = [1, 2, 3]\n", r"\[leader.hand\] stiffness: expected 8 numbers"),
+    ("[leader.hand]\ndamping = [0, 0, 0, 0, 0, 0, 0, -1]\n", r"\[leader.hand\] damping: must not be negative"),
 ])
 def test_bad_configs_name_the_file_and_key(tmp_path, text, message):
     path = write(tmp_path, text)

@@ -59,6 +59,13 @@ def test_pose_hand_config_is_validated_and_sets_the_start_pose():
     assert np.allclose(plant.state()[0], HOME)
     hand = WIPE.leader.hand
     assert np.allclose(plant.external.target(hand.press_start_s + hand.press_ramp_s)[0], TARGET)
+    # The hand's grip: plant.json's unless the config gives one.
+    from hw_core.arm.device import operator_hand
+    from hw_core.robot.plant import load_plant_data
+
+    assert np.allclose(operator_hand(WIPE.leader).stiffness, load_plant_data()["operator_hand"]["stiffness"])
+    firm = load_task("wipe_physics", {"leader.hand.stiffness": [30, 30, 15, 15, 3, 3, 3, 10]}).leader
+    assert operator_hand(firm).stiffness[7] == 10.0
 
 
 def test_sim_section_and_haptics_source_are_validated():

@@ -37,14 +37,15 @@ def operator_hand(arm: ArmSection) -> OperatorHand | None:
     figures = load_plant_data()["operator_hand"]
     home = list(hand.home) or figures["home"]
     if hand.script == "press":
-        return OperatorHand(PressScript(home, hand.press_joint, hand.press_offset_rad,
-                                        ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s,
-                                        start_s=hand.press_start_s, repeat_s=hand.press_repeat_s))
-    if hand.script == "pose":
-        return OperatorHand(PoseScript(home, hand.target, start_s=hand.press_start_s,
-                                       ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s,
-                                       repeat_s=hand.press_repeat_s))
-    return OperatorHand(SineScript(home, figures["sine_amplitude"], figures["sine_frequency_hz"]))
+        script = PressScript(home, hand.press_joint, hand.press_offset_rad,
+                             ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s,
+                             start_s=hand.press_start_s, repeat_s=hand.press_repeat_s)
+    elif hand.script == "pose":
+        script = PoseScript(home, hand.target, start_s=hand.press_start_s,
+                            ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s, repeat_s=hand.press_repeat_s)
+    else:
+        script = SineScript(home, figures["sine_amplitude"], figures["sine_frequency_hz"])
+    return OperatorHand(script, stiffness=list(hand.stiffness) or None, damping=list(hand.damping) or None)
 
 
 def emulated_plant(role: str, arm: ArmSection, mount: str) -> PinocchioArmPlant:
