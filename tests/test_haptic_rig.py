@@ -79,10 +79,14 @@ def test_sigkill_haptics_leaves_gravity_compensation_only(tmp_path):
         output = stop(proc)
     states = leader_states(rig["out"])
     staleness_ns = 50e6
-    extra = [(s["header"]["stamp_ns"], np.abs(np.array(s["tau_cmd"]) - model.gravity(np.array(s["q"]))).max())
-             for s in states]
-    before = [e for t, e in extra if killed_ns - 1e9 < t < killed_ns]
-    after = [e for t, e in extra if killed_ns + staleness_ns + 5e6 < t < killed_ns + 1.5e9]
+    extra = [(s["header"]["stamp_ns"], np.abs(np.array(s["tau_cmd"]) - model.gravity(np.array(s["q"]))).max(),
+              s["feedback_step"]) for s in states]
+    before = [e for t, e, _ in extra if killed_ns - 1e9 < t < killed_ns]
+    last_step = max(step for t, _, step in extra if t < killed_ns)
+    # The killed process's last command, once stale, is never applied. The supervisor restarts
+    # haptics after 0.5 s; a command of the new process (a newer step) may be felt again.
+    after = [e for t, e, step in extra
+             if killed_ns + staleness_ns + 5e6 < t < killed_ns + 1.5e9 and step <= last_step]
     assert before and max(before) > 0.5, output       # feedback was being felt
     assert after and max(after) < 0.05, output        # gravity compensation only
 
