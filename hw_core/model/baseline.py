@@ -22,18 +22,15 @@ import torch.nn as nn
 from hw_core.model.blocks import mlp
 from hw_core.model.config import ModelConfig, get_config
 from hw_core.model.dataset import PlayDataset
-from hw_core.model.dynamics import command_features
 from hw_core.model.evaluate import EvaluationError, torque_figures
 from hw_core.model.progress import ProgressBar
+from hw_core.model.train import episode_command_features
 
 
-def episode_features(dataset: PlayDataset, action_mean: np.ndarray, action_std: np.ndarray,
-                     history: int) -> torch.Tensor:
-    """Every row's command features (N, 8·history), episode by episode (as training builds them)."""
-    actions = torch.from_numpy((dataset.actions - action_mean) / action_std).float()
-    rate_hz = dataset.data_cfg.rate_hz
-    return torch.cat([command_features(actions[s:s + n], history, rate_hz)
-                      for s, n in zip(dataset.starts, dataset.lengths)])
+def command_features_of(dataset: PlayDataset, norm, history: int) -> torch.Tensor:
+    """Every row's command features (N, 8·history), normalised as the training set's."""
+    actions = torch.from_numpy((dataset.actions - norm.action_mean) / norm.action_std).float()
+    return episode_command_features(actions, dataset, history)
 
 
 def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: int = 8, steps: int = 6000,
@@ -53,7 +50,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
         raise EvaluationError(f"{eval_dir}: no held-out episodes; use --episodes all")
     norm = train.normalisation()
     rows = torch.from_numpy(train.rows("train"))
-    x = episode_features(train, norm.action_mean, norm.action_std, history)
+    x = command_features_of(train, norm, history)
     y = torch.from_numpy((train.torques - norm.tau_mean) / norm.tau_std).float()
 
     generator = torch.Generator().manual_seed(seed)
@@ -76,7 +73,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
         progress.close()
 
     context = cfg.window - 1
-    x_held = episode_features(held, norm.action_mean, norm.action_std, history)
+    x_held = command_features_of(held, norm, history)
     with torch.no_grad():
         predicted = net(x_held).numpy() * norm.tau_std + norm.tau_mean
     series = []
@@ -105,4 +102,4 @@ def format_baseline(result: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["command_baseline", "episode_features", "format_baseline"]
+__all__ = ["command_baseline", "command_features_of", "format_baseline"]

@@ -422,7 +422,7 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
         set_initial_context(model, dataset, latents)
         norm = model.norm
         actions = episode_command_features(norm.actions(torch.from_numpy(dataset.actions).to(ctx.device)),
-                                           dataset, cfg)
+                                           dataset, cfg.dynamics.action_history)
         torques = norm.torques(torch.from_numpy(dataset.torques).to(ctx.device))
         batches = WindowBatches(latents, actions, torques, dataset.window_starts("train", cfg.window),
                                 dataset.window_starts("val", cfg.window), cfg.window,
@@ -437,13 +437,12 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
     return out_dir / f"{stage}.pt"
 
 
-def episode_command_features(actions: torch.Tensor, dataset: PlayDataset, cfg: ModelConfig) -> torch.Tensor:
+def episode_command_features(actions: torch.Tensor, dataset: PlayDataset, history: int) -> torch.Tensor:
     """Normalised commands of every row (N, 8) → each row's conditioning (N, 8·history),
     episode by episode: a frame's history never reaches into the episode before it."""
-    history = cfg.dynamics.action_history
     if history == 1:
         return actions
-    return torch.cat([command_features(actions[start:start + length], history, cfg.data.rate_hz)
+    return torch.cat([command_features(actions[start:start + length], history, dataset.data_cfg.rate_hz)
                       for start, length in zip(dataset.starts, dataset.lengths)])
 
 
