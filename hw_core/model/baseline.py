@@ -58,17 +58,17 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     net = mlp([x.shape[1], hidden, hidden, 8])
     optimizer = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     progress = ProgressBar(steps) if show_progress else None
-    running = 0.0
+    running, count = 0.0, 0
     for step in range(1, steps + 1):
         batch = rows[torch.randint(0, len(rows), (batch_size,), generator=generator)]
         loss = nn.functional.mse_loss(net(x[batch]), y[batch])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-        running += float(loss.detach())
+        running, count = running + float(loss.detach()), count + 1
         if progress and (step % 100 == 0 or step == steps):
-            progress.update(step, {"tau": running / (100 if step % 100 == 0 else step % 100)}, force=step == steps)
-            running = 0.0
+            progress.update(step, {"tau": running / count}, force=step == steps)
+            running, count = 0.0, 0
     if progress:
         progress.close()
 
