@@ -97,6 +97,9 @@ def test_errors_name_what_to_fix(workspace, tmp_path, capsys, monkeypatch):
     assert "give it as --autoencoder" in capsys.readouterr().err
     assert run(["train", "autoencoder", "--data", str(data), "--init", str(ae)]) == 2
     assert "--init starts a new stage-2 run" in capsys.readouterr().err
+    assert run(["train", "dynamics", "--data", str(data), "--init", str(ae.parent / "model.pt"),
+                "--final-lr-fraction", "0", "--cache-dir", str(root / "cache")]) == 2
+    assert "--final-lr-fraction 0.0: must lie in (0, 1]" in capsys.readouterr().err
     # eval without --model falls back to the shipped model, and says how to make it if missing.
     monkeypatch.setattr(evaluate_module, "DEFAULT_MODEL", tmp_path / "models" / "tiny" / "model.pt")
     assert run(["eval", str(data), "--cache-dir", str(root / "cache")]) == 2

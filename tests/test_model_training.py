@@ -132,3 +132,16 @@ def test_stage_two_takes_the_autoencoder_shapes_of_its_checkpoint(tmp_path):
     wrong = dataclasses.replace(cfg, autoencoder=dataclasses.replace(cfg.autoencoder, image_size=64))
     with pytest.raises(TrainingError, match="autoencoder.pt"):
         with_autoencoder_of(cfg, wrong, tmp_path / "autoencoder.pt")
+
+
+def test_learning_rate_warms_up_then_stays_or_anneals_over_the_run():
+    from hw_core.model.config import TrainConfig
+    from hw_core.model.train import learning_rate_factor
+
+    constant = learning_rate_factor(TrainConfig(warmup_steps=10), start=0, end=100)
+    assert constant(0) == 0.1 and constant(9) == 1.0 and constant(99) == 1.0
+    # A resumed run anneals from where it starts (step 50) to its last step (150).
+    anneal = learning_rate_factor(TrainConfig(warmup_steps=10, final_lr_fraction=0.1), start=50, end=150)
+    assert anneal(50) == 1.0 and abs(anneal(100) - 0.55) < 1e-9 and abs(anneal(150) - 0.1) < 1e-9
+    values = [anneal(i) for i in range(50, 151)]
+    assert all(a >= b for a, b in zip(values, values[1:]))  # never rises while annealing

@@ -31,6 +31,7 @@ def cmd_train(args) -> int:
         cfg = get_config(args.config)
         run_training(args.stage, cfg, args.data, out_dir=args.out, steps=args.steps, resume=args.resume,
                      autoencoder=args.autoencoder, init=args.init, batch_size=args.batch_size, lr=args.lr,
+                     final_lr_fraction=args.final_lr_fraction,
                      torque_head=not args.no_torque_head, cache_dir=args.cache_dir, device=args.device)
     except (ModelConfigError, DatasetError, TrainingError, ModelFileError) as exc:
         return _error(str(exc))
@@ -83,6 +84,9 @@ def register(sub) -> None:
     train.add_argument("--batch-size", type=int, metavar="B", help="per process (default: the config's)")
     train.add_argument("--lr", type=float, metavar="LR", help="learning rate after warm-up (default: the config's; "
                                                               "also replaces a resumed run's)")
+    train.add_argument("--final-lr-fraction", type=float, metavar="F",
+                       help="anneal: the learning rate falls along a half cosine to F·LR at this run's last "
+                            "step (default 1: constant after warm-up)")
     train.add_argument("--device", help="cpu, cuda or cuda:N (default: the GPU if there is one)")
     train.add_argument("--cache-dir", type=Path, metavar="DIR",
                        help="dataset cache (default $HAPTICWORLD_CACHE or ~/.cache/hapticworld)")

@@ -20,11 +20,11 @@ import torch
 import torch.nn as nn
 
 from hw_core.model.blocks import mlp
-from hw_core.model.config import ModelConfig, get_config
+from hw_core.model.config import ModelConfig, TrainConfig, get_config
 from hw_core.model.dataset import PlayDataset
 from hw_core.model.evaluate import EvaluationError, torque_figures
 from hw_core.model.progress import ProgressBar
-from hw_core.model.train import episode_command_features
+from hw_core.model.train import episode_command_features, learning_rate_factor
 
 
 def command_features_of(dataset: PlayDataset, norm, history: int) -> torch.Tensor:
@@ -34,7 +34,8 @@ def command_features_of(dataset: PlayDataset, norm, history: int) -> torch.Tenso
 
 
 def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: int = 8, steps: int = 6000,
-                     hidden: int = 256, batch_size: int = 256, lr: float = 1e-3, episodes: str = "all",
+                     hidden: int = 256, batch_size: int = 256, lr: float = 1e-3,
+                     final_lr_fraction: float = 0.02, episodes: str = "all",
                      cfg: ModelConfig | None = None, cache_dir: Path | str | None = None, seed: int = 0,
                      show_progress: bool = True) -> dict:
     """Fit the baseline on TRAIN_DIR's training split, score it on EVAL_DIR; the figures as a dict."""
@@ -57,6 +58,9 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     torch.manual_seed(seed)
     net = mlp([x.shape[1], hidden, hidden, 8])
     optimizer = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
+    # Annealed as the world model's final runs are, so that the control is as well trained.
+    schedule = TrainConfig(lr=lr, warmup_steps=1, final_lr_fraction=final_lr_fraction)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, learning_rate_factor(schedule, 0, steps))
     progress = ProgressBar(steps) if show_progress else None
     running, count = 0.0, 0
     for step in range(1, steps + 1):
@@ -65,6 +69,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
+        scheduler.step()
         running, count = running + float(loss.detach()), count + 1
         if progress and (step % 100 == 0 or step == steps):
             progress.update(step, {"tau": running / count}, force=step == steps)

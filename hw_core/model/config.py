@@ -113,6 +113,11 @@ class TrainConfig:
     weight_decay: float = 1e-4
     betas: tuple[float, float] = (0.9, 0.999)
     warmup_steps: int = 1000
+    # The learning rate at a run's last step as a fraction of `lr`: 1 keeps it constant after
+    # warm-up; below 1 it follows a half cosine down to lr·final_lr_fraction over the run's
+    # steps (from the step it starts or resumes at) — the anneal that settles a model's last
+    # figures.
+    final_lr_fraction: float = 1.0
     grad_clip: float = 1.0
     batch_size: int = 4
     steps: int = 20000

@@ -21,6 +21,7 @@ on the cached latents.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import sys
 import time
@@ -229,9 +230,12 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
         wrapped = DistributedDataParallel(objective, device_ids=device_ids)
     optimizer = torch.optim.AdamW(trainable, lr=train_cfg.lr, betas=tuple(train_cfg.betas),
                                   weight_decay=train_cfg.weight_decay)
-    warmup = max(1, train_cfg.warmup_steps)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda i: min(1.0, (i + 1) / warmup))
     step, history = 0, {"step": [], "val_step": []}
+    if resume_payload is not None:
+        step = int(resume_payload["step"])
+        history = resume_payload.get("history", history)
+    lr_factor = learning_rate_factor(train_cfg, start=step, end=steps)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor)
     if resume_payload is not None:
         optimizer.load_state_dict(resume_payload["optimizer"])
         scheduler.load_state_dict(resume_payload["scheduler"])
@@ -239,9 +243,7 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
         scheduler.base_lrs = [train_cfg.lr] * len(optimizer.param_groups)
         for group in optimizer.param_groups:
             group["initial_lr"] = train_cfg.lr
-            group["lr"] = train_cfg.lr * min(1.0, (scheduler.last_epoch + 1) / warmup)
-        step = int(resume_payload["step"])
-        history = resume_payload.get("history", history)
+            group["lr"] = train_cfg.lr * lr_factor(scheduler.last_epoch)
     val_batches = batches.val_batches(train_cfg.val_batches) if train_cfg.val_every else []
     progress = ProgressBar(steps, step) if ctx.is_main and show_progress else None
     running: dict[str, float] = {}
@@ -284,6 +286,23 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
         progress.close()
     model.eval()
     return history
+
+
+def learning_rate_factor(train_cfg: TrainConfig, start: int, end: int):
+    """The multiplier of `lr` at scheduler step i: linear warm-up over warmup_steps, then
+    constant, or — with final_lr_fraction < 1 — a half cosine from 1 at `start` (the step this
+    run begins at) to final_lr_fraction at `end`."""
+    warmup = max(1, train_cfg.warmup_steps)
+    final = train_cfg.final_lr_fraction
+    span = max(1, end - start)
+
+    def factor(i: int) -> float:
+        decay = 1.0
+        if final < 1.0:
+            done = min(1.0, max(0.0, (i - start) / span))
+            decay = final + (1.0 - final) * 0.5 * (1.0 + math.cos(math.pi * done))
+        return min(1.0, (i + 1) / warmup) * decay
+    return factor
 
 
 @torch.no_grad()
@@ -339,12 +358,16 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
                  steps: int | None = None, resume: Path | str | None = None,
                  autoencoder: Path | str | None = None, init: Path | str | None = None,
                  batch_size: int | None = None, lr: float | None = None,
-                 torque_head: bool = True, cache_dir: Path | str | None = None,
+                 final_lr_fraction: float | None = None, torque_head: bool = True,
+                 cache_dir: Path | str | None = None,
                  device: str | None = None, show_progress: bool = True) -> Path:
     """Everything `hapticworld train` does; returns the checkpoint written."""
     if stage not in STAGES:
         raise TrainingError(f"unknown stage {stage!r} (stages: {', '.join(STAGES)})")
     out_dir = Path(out_dir) if out_dir is not None else Path("runs") / "model" / cfg.name
+    if final_lr_fraction is not None and not 0.0 < final_lr_fraction <= 1.0:
+        raise TrainingError(f"--final-lr-fraction {final_lr_fraction}: must lie in (0, 1] "
+                            f"(1 keeps the learning rate constant)")
     if init is not None and (stage != "dynamics" or resume is not None or autoencoder is not None):
         raise TrainingError("--init starts a new stage-2 run from a model file's weights: it is for "
                             "`train dynamics`, without --resume or --autoencoder (the model file has both parts)")
@@ -376,6 +399,8 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
         train_cfg = dataclasses.replace(train_cfg, batch_size=batch_size)
     if lr:
         train_cfg = dataclasses.replace(train_cfg, lr=lr)
+    if final_lr_fraction is not None:
+        train_cfg = dataclasses.replace(train_cfg, final_lr_fraction=final_lr_fraction)
     steps = steps or train_cfg.steps
 
     # Rank 0 builds the cache first so that ranks never write it at once.
