@@ -24,21 +24,16 @@ class TorqueHead(nn.Module):
         # The mid-stack features' scale drifts while the trunk trains: normalise what is read.
         self.feature_norm = nn.LayerNorm(feature_channels)
         self.mlp = mlp([feature_channels + emb_dim, hidden, hidden, n_out])
+        # The MLP's layers, collected once and applied as functions: at batch 1 the module
+        # calls and the walk over the Sequential would cost as much as the layers' arithmetic.
+        self._linears = tuple(m for m in self.mlp if isinstance(m, nn.Linear))
 
     def forward(self, features: torch.Tensor, noise_emb: torch.Tensor) -> torch.Tensor:
         # features (N, C, H, W) mid-stack, N = B·T frames; noise_emb (N, E) the frame's embedding → (N, 8)
         norm = self.feature_norm
         pooled = F.layer_norm(features.mean(dim=(2, 3)), norm.normalized_shape, norm.weight, norm.bias, norm.eps)
         x = torch.cat([pooled, noise_emb], dim=1)                           # (N, C + E)
-        # The MLP's layers applied as functions: at batch 1 the module-call overhead of five
-        # tiny layers would be most of the head's cost.
-        linears = self.linears
-        for i, layer in enumerate(linears):
-            x = F.linear(x, layer.weight, layer.bias)
-            if i < len(linears) - 1:
-                x = F.silu(x)
-        return x
-
-    @property
-    def linears(self) -> list[nn.Linear]:
-        return [m for m in self.mlp if isinstance(m, nn.Linear)]
+        *hidden_layers, out = self._linears
+        for layer in hidden_layers:
+            x = F.silu(F.linear(x, layer.weight, layer.bias))
+        return F.linear(x, out.weight, out.bias)

@@ -53,7 +53,7 @@ class Normalisation(nn.Module):
         return (tau - self.tau_mean) / self.tau_std
 
     def torques_nm(self, tau_normalised: torch.Tensor) -> torch.Tensor:
-        return tau_normalised * self.tau_std + self.tau_mean
+        return torch.addcmul(self.tau_mean, tau_normalised, self.tau_std)  # τ·std + mean, one op
 
 
 class WorldModel(nn.Module):
