@@ -86,3 +86,28 @@ def test_benchmark_times_the_predictor_path_with_and_without_head():
                                                  compare_vision_only=True)
     assert len(times) == 3 and len(plain) == 3 and threads >= 1
     assert 0 < head_s < float(np.median(times))
+
+
+def test_head_switched_off_is_the_vision_only_variant():
+    """The benchmark's vision-only side: the model with its head switched off steps exactly as
+    a vision-only model of the same weights, and gets its head back afterwards."""
+    import dataclasses
+
+    from hw_core.model.bench import build_benchmark_model, torque_head_switched_off
+
+    cfg = micro_config()
+    model = build_benchmark_model(cfg)
+    plain_cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, torque_head=False))
+    vision_only = WorldModel(plain_cfg)
+    vision_only.load_state_dict({k: v for k, v in model.state_dict().items()
+                                 if not k.startswith("dynamics.torque_head.")})
+    switched, reference = LearnedPredictor.from_model(model), LearnedPredictor.from_model(vision_only)
+    actions = np.random.default_rng(1).normal(0.0, 0.3, (3, 8))
+    for a in actions:
+        with torque_head_switched_off(model):
+            got = switched.step(a)
+        expected = reference.step(a)
+        np.testing.assert_array_equal(got.tau, np.zeros(8))
+        assert got.frame == expected.frame
+    assert model.dynamics.torque_head is not None
+    assert np.any(LearnedPredictor.from_model(model).step(actions[0]).tau != 0)

@@ -7,14 +7,19 @@ count the predictor picks. Weights are freshly initialised (with the zero-initia
 filled in, so no layer is skipped as zero): the cost of a step does not depend on what the
 weights are.
 
-The readout head's cost is given two ways: its own forward timed inside the step (robust on a
-busy machine), and the difference of step p50 with and without the head (the vision-only
-variant, the same weights otherwise, stepped in alternation with it), which noise from other
-processes can still swamp on a busy machine.
+The readout head's cost is given two ways: the difference of step p50 with and without the
+head, and its own forward timed inside the step with hooks (which add their own overhead to
+it). Without the head is the vision-only variant made of the very same tensors: one
+predictor, stepped with its head switched off and on in alternation. Two copies of one model
+in different memory differ in step time by as much as the head costs (measured: a deep copy
+of the same model ran 60–190 µs slower than the original here; two predictors of one model,
+with their own state, differed as much), so timing a separately built vision-only model
+would time where things lie in memory, not the head.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 
@@ -46,49 +51,64 @@ def build_benchmark_model(cfg: ModelConfig, seed: int = 0) -> WorldModel:
 def step_latency(cfg: ModelConfig, steps: int, warmup: int, threads: int | None = None,
                  model: WorldModel | None = None, compare_vision_only: bool = False):
     """Step times of the predictor around `model` (seconds, per step), the median time spent
-    in its torque head per step, the threads used, and — with `compare_vision_only` — the
-    step times of the same model without its head, measured step for step in alternation
-    so that both see the same load from other processes."""
+    in its torque head's forward per step, the threads used, and — with `compare_vision_only`
+    — the times of as many steps of the same predictor with its head switched off, taken in
+    alternation (which goes first alternates too). The head feeds nothing back into the
+    world's state, so both kinds of step run on the same state in the same memory."""
     from hw_core.predictors.learned import LearnedPredictor
 
     model = model or build_benchmark_model(cfg)
-    predictors = [LearnedPredictor.from_model(model, threads=threads, model_id=f"bench:{cfg.name}")]
-    if compare_vision_only:
-        predictors.append(LearnedPredictor.from_model(vision_only(model), threads=threads))
-    head_times: list[float] = []
-    hooks = []
+    predictor = LearnedPredictor.from_model(model, threads=threads, model_id=f"bench:{cfg.name}")
+    actions = np.random.default_rng(0).normal(0.0, 0.3, (warmup + steps, 2, 8))
+    times, plain_times = [], []
+    for i, pair in enumerate(actions):
+        kinds = [True, False] if compare_vision_only else [True]     # with the head, without
+        if i % 2:
+            kinds.reverse()                                          # which goes first alternates
+        for with_head, a in zip(kinds, pair):
+            elapsed = timed_step(predictor, model, a, with_head)
+            if i >= warmup:
+                (times if with_head else plain_times).append(elapsed)
+    head_s = head_forward_time(predictor, model, actions[warmup:, 0][:50])
+    return np.asarray(times), head_s, predictor.threads, np.asarray(plain_times) if compare_vision_only else None
+
+
+def timed_step(predictor, model: WorldModel, action: np.ndarray, with_head: bool = True) -> float:
+    """Seconds one predictor step takes, with the model's torque head run or switched off."""
+    with contextlib.nullcontext() if with_head else torque_head_switched_off(model):
+        t0 = time.perf_counter()
+        predictor.step(action)
+        return time.perf_counter() - t0
+
+
+@contextlib.contextmanager
+def torque_head_switched_off(model: WorldModel):
+    """The model as its vision-only variant for as long as the block runs: the same weights in
+    the same memory, the torque head not run (a step then predicts no torque)."""
     head = model.dynamics.torque_head
-    if head is not None:
-        started = {}
-        hooks.append(head.register_forward_pre_hook(lambda m, i: started.__setitem__("t", time.perf_counter())))
-        hooks.append(head.register_forward_hook(lambda m, i, o: head_times.append(time.perf_counter() - started["t"])))
-    actions = np.random.default_rng(0).normal(0.0, 0.3, (warmup + steps, 8))
-    times = [[] for _ in predictors]
+    model.dynamics.torque_head = None
     try:
-        for i, a in enumerate(actions):
-            if i == warmup:
-                head_times.clear()
-            for predictor, log in zip(predictors, times):
-                t0 = time.perf_counter()
-                predictor.step(a)
-                if i >= warmup:
-                    log.append(time.perf_counter() - t0)
+        yield model
+    finally:
+        model.dynamics.torque_head = head
+
+
+def head_forward_time(predictor, model: WorldModel, actions: np.ndarray) -> float:
+    """Median seconds the torque head's forward takes inside a step (0 without a head)."""
+    head = model.dynamics.torque_head
+    if head is None or len(actions) == 0:
+        return 0.0
+    started, spans = {}, []
+    hooks = [head.register_forward_pre_hook(lambda m, i: started.__setitem__("t", time.perf_counter())),
+             head.register_forward_hook(lambda m, i, o: spans.append(time.perf_counter() - started["t"]))]
+    try:
+        for a in actions:
+            predictor.step(a)
     finally:
         for hook in hooks:
             hook.remove()
     # The median: one stall of a busy machine must not be billed to the head.
-    head_s = float(np.median(head_times)) if head_times else 0.0
-    plain = np.asarray(times[1]) if compare_vision_only else None
-    return np.asarray(times[0]), head_s, predictors[0].threads, plain
-
-
-def vision_only(model: WorldModel) -> WorldModel:
-    """The same model without the torque head (identical weights otherwise)."""
-    cfg = dataclasses.replace(model.cfg, dynamics=dataclasses.replace(model.cfg.dynamics, torque_head=False))
-    other = WorldModel(cfg)
-    state = {k: v for k, v in model.state_dict().items() if not k.startswith("dynamics.torque_head.")}
-    other.load_state_dict(state)
-    return other.eval()
+    return float(np.median(spans))
 
 
 def training_samples_per_s(cfg: ModelConfig, steps: int = 6, warmup: int = 2) -> float:

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from hw_core.model.autoencoder import l2_normalise
+from hw_core.model.config import N_JOINTS
 from hw_core.model.dataset import frames_to_tensor_layout, tensor_layout_to_frames
 from hw_core.model.dynamics import command_features
 from hw_core.model.world_model import WorldModel
@@ -51,6 +52,10 @@ class WorldModelRunner:
         self._features = None                                   # kept context features, (W-1, …)
         self._entering = None                                   # (latent, action) whose features are due
         self._levels = model.schedule.grid(self.cfg.dynamics.sample_steps)
+        # τ [N·m] = τ_normalised · std + mean, done on the 8 numbers in numpy: there numpy's ops
+        # cost a fraction of torch's per-op dispatch, which is what the readout costs in a step.
+        self._tau_std, self._tau_mean = (b.detach().cpu().numpy().astype(np.float64)
+                                         for b in (model.norm.tau_std, model.norm.tau_mean))
         size = self.cfg.image_size
         self._decoder_noise = model.schedule.noise_like(
             torch.empty(1, 3, size, size), torch.Generator().manual_seed(self.seed + 1)).to(self.device)
@@ -137,8 +142,10 @@ class WorldModelRunner:
         self.commands = commands[1:]
         if self.keep_context_features:
             self._entering = (latent, action)   # its features are computed with the next step's
-        tau_nm = model.norm.torques_nm(tau).cpu().numpy().astype(np.float64) if tau is not None else None
-        return latent, tau_nm
+        if tau is None:
+            return latent, None
+        tau = (tau if tau.device.type == "cpu" else tau.cpu()).numpy().reshape(N_JOINTS)
+        return latent, tau * self._tau_std + self._tau_mean
 
     def _step_kept(self, x, action, context_level: int):
         """The newest frame from the kept context features (context_cacheable dynamics).
@@ -169,7 +176,7 @@ class WorldModelRunner:
             v, tau_normalised = dynamics.finish_newest(self._features[None], h, skips, noise_emb, action_emb)
             x = schedule.consistency(x, t[0], s[0], v[0])
             if tau_normalised is not None:
-                tau = tau_normalised[0]                                            # (8,)
+                tau = tau_normalised                                               # (1, 8)
         return x, tau
 
     @torch.inference_mode()

@@ -52,9 +52,6 @@ class Normalisation(nn.Module):
     def torques(self, tau: torch.Tensor) -> torch.Tensor:
         return (tau - self.tau_mean) / self.tau_std
 
-    def torques_nm(self, tau_normalised: torch.Tensor) -> torch.Tensor:
-        return torch.addcmul(self.tau_mean, tau_normalised, self.tau_std)  # τ·std + mean, one op
-
 
 class WorldModel(nn.Module):
     def __init__(self, cfg: ModelConfig):
