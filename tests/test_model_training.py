@@ -113,8 +113,17 @@ def test_save_load_gives_identical_predictions(tmp_path):
     for (frame_a, tau_a), (frame_b, tau_b) in zip(*runs):
         np.testing.assert_array_equal(frame_a, frame_b)
         np.testing.assert_array_equal(tau_a, tau_b)
-    # Torques come out in N·m: de-normalised with the stored statistics.
-    assert runs[0][0][1].shape == (8,) and np.all(np.isfinite(runs[0][0][1]))
+    # Torques come out in N·m: de-normalised with the stored statistics (the same model with
+    # identity statistics gives the normalised numbers).
+    import copy
+
+    normalised = copy.deepcopy(model)
+    normalised.norm.set({**model.norm.as_dict(), "tau_mean": np.zeros(8), "tau_std": np.ones(8)})
+    runner = WorldModelRunner(normalised)
+    for a, (_, tau_nm) in zip(actions, runs[0]):
+        tau_normalised = runner.step_frame(a)[1]
+        assert tau_nm.shape == (8,) and tau_nm.dtype == np.float64
+        np.testing.assert_allclose(tau_nm, tau_normalised * 2.0 + np.arange(8) * 0.1, rtol=1e-6, atol=1e-6)
 
 
 def test_stage_two_takes_the_autoencoder_shapes_of_its_checkpoint(tmp_path):
