@@ -78,14 +78,25 @@ def test_clear_errors(tmp_path, model_file):
         LearnedPredictor(model_file, context_episode=tmp_path / "missing.mcap")
 
 
-def test_benchmark_times_the_predictor_path_with_and_without_head():
+@pytest.mark.parametrize("kept_context", [False, True])
+def test_benchmark_times_the_predictor_path_with_and_without_head(kept_context):
+    """Whether a step runs the whole window (the torch head) or the newest frame on kept
+    context features (the compiled readout), the bench times the torque read inside it, and
+    leaves the head as it was."""
+    import dataclasses
+
     from hw_core.model.bench import build_benchmark_model, step_latency
 
     cfg = micro_config()
-    times, head_s, threads, plain = step_latency(cfg, steps=3, warmup=1, model=build_benchmark_model(cfg),
-                                                 compare_vision_only=True)
+    if kept_context:
+        cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(
+            cfg.dynamics, temporal_attention_levels=(), up_temporal_attention=False))
+    model = build_benchmark_model(cfg)
+    assert model.dynamics.context_cacheable == kept_context
+    times, head_s, threads, plain = step_latency(cfg, steps=3, warmup=1, model=model, compare_vision_only=True)
     assert len(times) == 3 and len(plain) == 3 and threads >= 1
     assert 0 < head_s < float(np.median(times))
+    assert "forward" not in vars(model.dynamics.torque_head)      # its own forward again
 
 
 def test_head_switched_off_is_the_vision_only_variant():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 import torch
 
@@ -120,6 +121,30 @@ def test_kept_context_features_give_the_whole_windows_numbers():
         latent_whole, tau_whole = whole.step(action)
         torch.testing.assert_close(latent_cached, latent_whole, rtol=1e-4, atol=1e-5)
         assert abs(tau_cached - tau_whole).max() < 1e-4
+
+
+@pytest.mark.parametrize("reads_action", [True, False])
+def test_numpy_torque_readout_is_the_torque_head_in_newton_metres(reads_action):
+    """The readout a step runs is the torch head's function, de-normalised: the same N·m for
+    any weights (LayerNorm gain and bias included) and for features far from zero mean."""
+    from hw_core.model.torque_head import TorqueHead, TorqueReadout
+
+    torch.manual_seed(3)
+    head = TorqueHead(feature_channels=24, emb_dim=40, hidden=16).eval()
+    with torch.no_grad():
+        for p in head.parameters():
+            p.normal_(0.0, 0.5)
+    tau_std, tau_mean = torch.rand(8) * 2 + 0.1, torch.randn(8)
+    readout = TorqueReadout(head, tau_std, tau_mean, reads_action)
+    for offset in (0.0, 30.0):
+        features = torch.randn(1, 24, 6, 6) * 2 + offset
+        noise_emb, action_emb = torch.randn(1, 40), torch.randn(1, 40)
+        embedding = noise_emb + action_emb if reads_action else noise_emb
+        with torch.inference_mode():
+            expected = head(features, embedding)[0].double() * tau_std.double() + tau_mean.double()
+            got = readout(features, noise_emb, action_emb)
+        assert got.shape == (8,) and got.dtype == np.float64
+        np.testing.assert_allclose(got, expected.numpy(), rtol=1e-4, atol=1e-4)
 
 
 def test_command_features_are_the_command_and_its_recent_rates():

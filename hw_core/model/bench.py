@@ -8,8 +8,8 @@ filled in, so no layer is skipped as zero): the cost of a step does not depend o
 weights are.
 
 The readout head's cost is given two ways: the difference of step p50 with and without the
-head, and its own forward timed inside the step with hooks (which add their own overhead to
-it). Without the head is the vision-only variant made of the very same tensors: one
+head, and the time a step spends reading the torque, timed in a pass of its own (the numpy
+readout for `tiny`, the torch head's forward for `iws`). Without the head is the vision-only variant made of the very same tensors: one
 predictor, stepped with its head switched off and on in alternation. Two copies of one model
 in different memory differ in step time by as much as the head costs (measured: a deep copy
 of the same model ran 60–190 µs slower than the original here; two predictors of one model,
@@ -94,19 +94,32 @@ def torque_head_switched_off(model: WorldModel):
 
 
 def head_forward_time(predictor, model: WorldModel, actions: np.ndarray) -> float:
-    """Median seconds the torque head's forward takes inside a step (0 without a head)."""
-    head = model.dynamics.torque_head
+    """Median seconds a step spends reading its torque (0 without a head): in the runner's
+    numpy readout where a step computes the newest frame alone (`tiny`), in the torch head's
+    forward where it runs the whole window (`iws`). Timed by wrapping that callable, in its
+    own pass: the wrapper's own cost must not slow the steps that are compared."""
+    runner, head = predictor.runner, model.dynamics.torque_head
     if head is None or len(actions) == 0:
         return 0.0
-    started, spans = {}, []
-    hooks = [head.register_forward_pre_hook(lambda m, i: started.__setitem__("t", time.perf_counter())),
-             head.register_forward_hook(lambda m, i, o: spans.append(time.perf_counter() - started["t"]))]
+    owner, name = (runner, "_torque_readout") if runner.keep_context_features else (head, "forward")
+    had_own = name in vars(owner)                     # an attribute of the instance, not its class
+    original, spans = getattr(owner, name), []
+
+    def timed(*args):
+        t0 = time.perf_counter()
+        out = original(*args)
+        spans.append(time.perf_counter() - t0)
+        return out
+
+    setattr(owner, name, timed)
     try:
         for a in actions:
             predictor.step(a)
     finally:
-        for hook in hooks:
-            hook.remove()
+        if had_own:
+            setattr(owner, name, original)
+        else:
+            delattr(owner, name)
     # The median: one stall of a busy machine must not be billed to the head.
     return float(np.median(spans))
 
@@ -167,7 +180,10 @@ def bench_model(tiny_steps: int = 100, iws_steps: int = 5, threads: int | None =
         ("tiny_torque_head_time", head_s * 1e3, "ms"),
         ("tiny_torque_head_share_of_step", 100.0 * head_s * 1e3 / p50, "%"),
         ("tiny_vision_only_step_p50", float(plain_p50), "ms"),
-        ("tiny_head_vs_vision_only_p50", float(100.0 * (p50 - plain_p50) / plain_p50), "%"),
+        # Each step with the head is paired with the step without it taken next to it: the
+        # median of those differences is what the head adds, with the machine's drift (which
+        # moves p50 by more than the head costs) cancelled pair by pair.
+        ("tiny_head_vs_vision_only", float(100.0 * np.median(times - plain) * 1e3 / plain_p50), "%"),
         ("tiny_train_samples_per_s", training_samples_per_s(tiny), "windows/s"),
     ]
     if include_iws:

@@ -104,7 +104,7 @@ class DynamicsModel(nn.Module):
         """Whether everything before the middle's temporal attention is per-frame (no
         temporal attention in the down levels or the up path): then a context frame's
         features up to there are a function of that frame alone and can be kept from step to
-        step (`context_features` / `finish_newest`), so a step computes them for one frame."""
+        step (`context_features`, `newest_middle`), so a step computes them for one frame."""
         return not self.cfg.temporal_attention_levels and not self.cfg.up_temporal_attention
 
     def embed(self, t: torch.Tensor, s: torch.Tensor, actions: torch.Tensor):
@@ -166,21 +166,17 @@ class DynamicsModel(nn.Module):
         noise_emb, action_emb = self.embed(t, t, actions)
         return self.frame_features(latents, noise_emb, action_emb)[0]
 
-    def finish_newest(self, context, h, skips, noise_emb, action_emb):
-        """`forward` for the newest frame of a window whose context frames' features are kept:
-        context (B, T-1, w_max, H, W) from `context_features`; the newest frame's
-        `frame_features` (h (B, w_max, H, W), skips) and embeddings (B, E). The middle's
-        temporal attention over the window, then that frame alone → v̂ (B, C, H, W) and
-        torques (B, 8): the same numbers as `forward`'s newest frame."""
+    def newest_middle(self, context, h, noise_emb, action_emb) -> torch.Tensor:
+        """The rest of the middle block for the newest frame, given the kept context: its
+        temporal attention over the window, then block 2 → the features the torque head reads
+        (B, w_max, H, W), which `up_path` then finishes: with the torque head on these
+        features, the same numbers as `forward`'s newest frame."""
         if not self.context_cacheable:
             raise RuntimeError("kept context features need a dynamics config without down/up temporal attention")
         b, frames = context.shape[0], context.shape[1] + 1
         window = torch.cat([context, h[:, None]], dim=1).flatten(0, 1)       # (B·T, w_max, H, W)
         h = newest_frame(self.middle.temporal(window, frames), b, frames)    # (B, w_max, H, W)
-        h = self.middle.block2(h, noise_emb, action_emb)
-        tau = (self.torque_head(h, self.head_embedding(noise_emb, action_emb))
-               if self.torque_head is not None else None)
-        return self.up_path(h, skips, noise_emb, action_emb, 1), tau
+        return self.middle.block2(h, noise_emb, action_emb)
 
 
 def command_features(commands: torch.Tensor, history: int, rate_hz: float) -> torch.Tensor:

@@ -26,9 +26,9 @@ import numpy as np
 import torch
 
 from hw_core.model.autoencoder import l2_normalise
-from hw_core.model.config import N_JOINTS
 from hw_core.model.dataset import frames_to_tensor_layout, tensor_layout_to_frames
 from hw_core.model.dynamics import command_features
+from hw_core.model.torque_head import TorqueReadout
 from hw_core.model.world_model import WorldModel
 
 
@@ -52,8 +52,11 @@ class WorldModelRunner:
         self._features = None                                   # kept context features, (W-1, …)
         self._entering = None                                   # (latent, action) whose features are due
         self._levels = model.schedule.grid(self.cfg.dynamics.sample_steps)
-        # τ [N·m] = τ_normalised · std + mean, done on the 8 numbers in numpy: there numpy's ops
-        # cost a fraction of torch's per-op dispatch, which is what the readout costs in a step.
+        # The torque of a step's frame, in N·m: read by the numpy readout where the step
+        # computes that frame alone (kept context), by the torch head in a whole window.
+        head = model.dynamics.torque_head
+        self._torque_readout = (None if head is None else TorqueReadout(
+            head, model.norm.tau_std, model.norm.tau_mean, self.cfg.dynamics.torque_reads_action))
         self._tau_std, self._tau_mean = (b.detach().cpu().numpy().astype(np.float64)
                                          for b in (model.norm.tau_std, model.norm.tau_mean))
         size = self.cfg.image_size
@@ -136,16 +139,13 @@ class WorldModelRunner:
                 v, tau_normalised = dynamics(window, t, s, actions[None])
                 x = schedule.consistency(x, t[0, -1], s[0, -1], v[0, -1])
                 if tau_normalised is not None:
-                    tau = tau_normalised[0, -1]                                    # (8,)
+                    tau = tau_normalised[0, -1].cpu().numpy() * self._tau_std + self._tau_mean  # (8,) N·m
         latent = l2_normalise(x, dim=0)
         self.latents = torch.cat([self.latents[1:], latent[None]])
         self.commands = commands[1:]
         if self.keep_context_features:
             self._entering = (latent, action)   # its features are computed with the next step's
-        if tau is None:
-            return latent, None
-        tau = (tau if tau.device.type == "cpu" else tau.cpu()).numpy().reshape(N_JOINTS)
-        return latent, tau * self._tau_std + self._tau_mean
+        return latent, tau
 
     def _step_kept(self, x, action, context_level: int):
         """The newest frame from the kept context features (context_cacheable dynamics).
@@ -173,10 +173,12 @@ class WorldModelRunner:
             else:
                 noise_emb, action_emb = dynamics.embed(t, s, action[None])
                 h, skips = dynamics.frame_features(x[None], noise_emb, action_emb)
-            v, tau_normalised = dynamics.finish_newest(self._features[None], h, skips, noise_emb, action_emb)
+            h = dynamics.newest_middle(self._features[None], h, noise_emb, action_emb)
+            v = dynamics.up_path(h, skips, noise_emb, action_emb, 1)
             x = schedule.consistency(x, t[0], s[0], v[0])
-            if tau_normalised is not None:
-                tau = tau_normalised                                               # (1, 8)
+            last = i == len(self._levels) - 2
+            if last and dynamics.torque_head is not None:   # (a benchmark switches it off)
+                tau = self._torque_readout(h, noise_emb, action_emb)                # (8,) N·m
         return x, tau
 
     @torch.inference_mode()

@@ -10,6 +10,8 @@ so it adds almost nothing to a step.
 
 from __future__ import annotations
 
+import numba
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -37,3 +39,104 @@ class TorqueHead(nn.Module):
         for layer in hidden_layers:
             x = F.silu(F.linear(x, layer.weight, layer.bias))
         return F.linear(x, out.weight, out.bias)
+
+
+class TorqueReadout:
+    """The head of a trained model at batch 1, compiled to one machine-code function that
+    gives N·m directly: what a world step runs to read one frame's torque.
+
+    At batch 1 the head's arithmetic is ~6 000 multiply-adds. Run as torch ops it is nine
+    dispatches, each costing many times that arithmetic, together ~1 % of a `tiny` step; as
+    numpy ops it is worse still inside a step, where every op's code path is cold after the
+    trunk's convolutions (measured: 30 µs alone, 190–270 µs inside a step). One numba-compiled
+    function costs one call. The LayerNorm's gain and centring are folded into the first layer
+    (W·(g·(p − p̄)/σ + b) = (W·g − row means)·p / σ + W·b), the de-normalisation into the last
+    (τ = std·(W·x + b) + mean). Numbers agree with `TorqueHead` to float32 rounding. The weights
+    are read once, when it is built; the function is compiled then too (cached on disk after
+    the first time), so no step waits for the compiler.
+    """
+
+    def __init__(self, head: TorqueHead, tau_std: torch.Tensor, tau_mean: torch.Tensor, reads_action: bool):
+        def array(t: torch.Tensor) -> np.ndarray:
+            return t.detach().cpu().double().numpy()
+
+        def weights(a: np.ndarray) -> np.ndarray:
+            return np.ascontiguousarray(a, np.float32)
+
+        norm = head.feature_norm
+        channels = norm.normalized_shape[0]
+        first, *hidden, last = head._linears
+        w, b = array(first.weight), array(first.bias)
+        gain = w[:, :channels] * array(norm.weight)
+        std, mean = array(tau_std), array(tau_mean)
+        width = w.shape[0]
+        self._weights = (
+            weights(gain - gain.mean(axis=1, keepdims=True)),                      # (hidden, C)
+            weights(w[:, channels:]),                                              # (hidden, E)
+            weights(b + w[:, :channels] @ array(norm.bias)),                       # (hidden,)
+            weights(np.reshape([array(layer.weight) for layer in hidden], (-1, width, width))),
+            weights(np.reshape([array(layer.bias) for layer in hidden], (-1, width))),
+            weights(array(last.weight) * std[:, None]),                            # (8, hidden)
+            weights(array(last.bias) * std + mean),                                # (8,)
+        )
+        self._channels, self._eps, self._reads_action = channels, float(norm.eps), reads_action
+        self(torch.zeros(1, channels, 1, 1), torch.zeros(1, w.shape[1] - channels),
+             torch.zeros(1, w.shape[1] - channels))                                # compile now
+
+    def __call__(self, features: torch.Tensor, noise_emb: torch.Tensor, action_emb: torch.Tensor) -> np.ndarray:
+        """features (1, C, H, W) mid-stack; noise_emb, action_emb (1, E) → torque (8,) N·m."""
+        if features.device.type != "cpu":            # pool where the features are; move C numbers
+            features, noise_emb, action_emb = features.mean((2, 3)).cpu(), noise_emb.cpu(), action_emb.cpu()
+        return _readout(features.numpy().reshape(self._channels, -1), noise_emb.numpy()[0],
+                        action_emb.numpy()[0], self._reads_action, *self._weights, self._eps)
+
+
+# reassociation (vectorised sums) and contraction (fused multiply-add), but NaN and ∞ keep
+# their meaning: a broken feature map must give a NaN torque, which the haptics refuse to render.
+_FAST_MATH = {"reassoc", "contract", "nsz", "arcp"}
+
+
+@numba.njit(cache=True, nogil=True, fastmath=_FAST_MATH)
+def _readout(features, noise_emb, action_emb, reads_action, first_pooled, first_embedding,
+             first_bias, hidden_weight, hidden_bias, last_weight, last_bias, eps):
+    # features (C, N) a frame's mid-stack features over its N locations; embeddings (E,)
+    channels, locations = features.shape
+    width, emb_dim = first_embedding.shape
+    pooled = np.empty(channels)
+    for c in range(channels):
+        total = 0.0
+        for n in range(locations):
+            total += features[c, n]
+        pooled[c] = total / locations
+    mean = pooled.sum() / channels
+    variance = 0.0
+    for c in range(channels):
+        variance += (pooled[c] - mean) ** 2
+    inverse_std = 1.0 / np.sqrt(variance / channels + eps)
+    embedding = np.empty(emb_dim)
+    for e in range(emb_dim):
+        embedding[e] = noise_emb[e] + action_emb[e] if reads_action else noise_emb[e]
+    x = np.empty(width)
+    for j in range(width):
+        from_pooled, from_embedding = 0.0, 0.0
+        for c in range(channels):
+            from_pooled += first_pooled[j, c] * pooled[c]
+        for e in range(emb_dim):
+            from_embedding += first_embedding[j, e] * embedding[e]
+        v = from_pooled * inverse_std + from_embedding + first_bias[j]
+        x[j] = v / (1.0 + np.exp(-v))                                    # SiLU
+    y = np.empty(width)
+    for k in range(hidden_weight.shape[0]):
+        for j in range(width):
+            v = hidden_bias[k, j]
+            for i in range(width):
+                v += hidden_weight[k, j, i] * x[i]
+            y[j] = v / (1.0 + np.exp(-v))
+        x[:] = y
+    torques = np.empty(last_weight.shape[0])
+    for j in range(last_weight.shape[0]):
+        v = last_bias[j]
+        for i in range(width):
+            v += last_weight[j, i] * x[i]
+        torques[j] = v
+    return torques
