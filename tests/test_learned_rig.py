@@ -39,6 +39,16 @@ model = "{model}"
 """
 
 
+@pytest.fixture(scope="module", autouse=True)
+def compiled_torque_readout():
+    """Compile the torque readout once here, so the rig's inference process finds it in
+    numba's on-disk cache: in a fresh clone the first compile takes a few seconds, which
+    would shift when the model's first prediction arrives against the demo's timed hand."""
+    from hw_core.model.torque_head import TorqueHead, TorqueReadout
+
+    TorqueReadout(TorqueHead(32, 128, 32), torch.ones(8), torch.zeros(8), reads_action=True)
+
+
 @pytest.fixture(scope="module")
 def tiny_model_file(tmp_path_factory):
     model = build_benchmark_model(tiny(), seed=3)
