@@ -7,9 +7,10 @@ count the predictor picks. Weights are freshly initialised (with the zero-initia
 filled in, so no layer is skipped as zero): the cost of a step does not depend on what the
 weights are.
 
-The readout head's cost is given two ways: the difference of step p50 with and without the
-head, and the time a step spends reading the torque, timed in a pass of its own (the numpy
-readout for `tiny`, the torch head's forward for `iws`). Without the head is the vision-only variant made of the very same tensors: one
+The readout head's cost is given two ways: the median difference between a step with the
+head and the step without it taken beside it, and the time a step spends reading the torque,
+timed in a pass of its own (the compiled readout for `tiny`, the torch head's forward for
+`iws`). Without the head is the vision-only variant made of the very same tensors: one
 predictor, stepped with its head switched off and on in alternation. Two copies of one model
 in different memory differ in step time by as much as the head costs (measured: a deep copy
 of the same model ran 60–190 µs slower than the original here; two predictors of one model,
@@ -95,7 +96,7 @@ def torque_head_switched_off(model: WorldModel):
 
 def head_forward_time(predictor, model: WorldModel, actions: np.ndarray) -> float:
     """Median seconds a step spends reading its torque (0 without a head): in the runner's
-    numpy readout where a step computes the newest frame alone (`tiny`), in the torch head's
+    compiled readout where a step computes the newest frame alone (`tiny`), in the torch head's
     forward where it runs the whole window (`iws`). Timed by wrapping that callable, in its
     own pass: the wrapper's own cost must not slow the steps that are compared."""
     runner, head = predictor.runner, model.dynamics.torque_head

@@ -52,7 +52,7 @@ class WorldModelRunner:
         self._features = None                                   # kept context features, (W-1, …)
         self._entering = None                                   # (latent, action) whose features are due
         self._levels = model.schedule.grid(self.cfg.dynamics.sample_steps)
-        # The torque of a step's frame, in N·m: read by the numpy readout where the step
+        # The torque of a step's frame, in N·m: read by the compiled readout where the step
         # computes that frame alone (kept context), by the torch head in a whole window.
         head = model.dynamics.torque_head
         self._torque_readout = (None if head is None else TorqueReadout(

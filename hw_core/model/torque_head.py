@@ -45,11 +45,11 @@ class TorqueReadout:
     """The head of a trained model at batch 1, compiled to one machine-code function that
     gives N·m directly: what a world step runs to read one frame's torque.
 
-    At batch 1 the head's arithmetic is ~6 000 multiply-adds. Run as torch ops it is nine
-    dispatches, each costing many times that arithmetic, together ~1 % of a `tiny` step; as
-    numpy ops it is worse still inside a step, where every op's code path is cold after the
-    trunk's convolutions (measured: 30 µs alone, 190–270 µs inside a step). One numba-compiled
-    function costs one call. The LayerNorm's gain and centring are folded into the first layer
+    At batch 1 the head's arithmetic is ~6 500 multiply-adds. Run as torch ops it is nine
+    dispatches, each costing many times that arithmetic: 36–54 µs in a loop, ~115 µs inside a
+    `tiny` step, where every op's code path is cold after the trunk's convolutions. As numpy
+    ops it is worse inside a step (30 µs in a loop, 190–270 µs in a step). Compiled, it is one
+    call: 6–10 µs in a loop, 55–110 µs in a step (measured on the 2-core machine). The LayerNorm's gain and centring are folded into the first layer
     (W·(g·(p − p̄)/σ + b) = (W·g − row means)·p / σ + W·b), the de-normalisation into the last
     (τ = std·(W·x + b) + mean). Numbers agree with `TorqueHead` to float32 rounding. The weights
     are read once, when it is built; the function is compiled then too (cached on disk after
