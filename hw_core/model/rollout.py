@@ -55,8 +55,9 @@ class WorldModelRunner:
         # The torque of a step's frame, in N·m: read by the compiled readout where the step
         # computes that frame alone (kept context), by the torch head in a whole window.
         head = model.dynamics.torque_head
-        self._torque_readout = (None if head is None else TorqueReadout(
-            head, model.norm.tau_std, model.norm.tau_mean, self.cfg.dynamics.torque_reads_action))
+        self._torque_readout = (TorqueReadout(head, model.norm.tau_std, model.norm.tau_mean,
+                                              self.cfg.dynamics.torque_reads_action)
+                                if head is not None and self.keep_context_features else None)
         self._tau_std, self._tau_mean = (b.detach().cpu().numpy().astype(np.float64)
                                          for b in (model.norm.tau_std, model.norm.tau_mean))
         size = self.cfg.image_size
