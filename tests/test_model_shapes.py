@@ -124,7 +124,7 @@ def test_kept_context_features_give_the_whole_windows_numbers():
 
 
 @pytest.mark.parametrize("reads_action", [True, False])
-def test_numpy_torque_readout_is_the_torque_head_in_newton_metres(reads_action):
+def test_compiled_torque_readout_is_the_torque_head_in_newton_metres(reads_action):
     """The readout a step runs is the torch head's function, de-normalised: the same N·m for
     any weights (LayerNorm gain and bias included) and for features far from zero mean."""
     from hw_core.model.torque_head import TorqueHead, TorqueReadout
@@ -145,6 +145,9 @@ def test_numpy_torque_readout_is_the_torque_head_in_newton_metres(reads_action):
             got = readout(features, noise_emb, action_emb)
         assert got.shape == (8,) and got.dtype == np.float64
         np.testing.assert_allclose(got, expected.numpy(), rtol=1e-4, atol=1e-4)
+    # Its fast-math flags keep NaN meaning NaN: broken features give a torque the haptics refuse.
+    features[0, 3, 2, 2] = float("nan")
+    assert np.isnan(readout(features, noise_emb, action_emb)).all()
 
 
 def test_command_features_are_the_command_and_its_recent_rates():
