@@ -52,6 +52,7 @@ class SafetyConfig:
     staleness_ms: float = 50.0             # a TorqueCommand older than this fades out
     degraded_after_misses: int = 2         # 1 miss holds the last target; this many → DEGRADED
     recover_after_ok: int = 3              # on-time predictions in a row to return to RUN
+    safe_after_degraded_s: float = 1.0     # this long in DEGRADED (misses go on) → SAFE
     heartbeat_timeout_ms: float = 500.0    # a later heartbeat means a hung process → SAFE
     startup_grace_s: float = 15.0          # time allowed for processes to come up
     # The total torque a leader motor may get on the wire (gravity compensation + feedback).

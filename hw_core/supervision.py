@@ -2,12 +2,19 @@
 
 DESIGN.md's safety rules, in order of precedence:
 - an e-stop disables feedback at once and latches (ESTOP) until released;
+- a motor fault (an arm's heartbeat in state "fault") latches SAFE, naming the motor and its
+  code, until the operator clears it (`clear_fault`); until then no arm may be enabled;
 - a dead or hung process (liveliness lost, heartbeat late) or a process reporting an error
   → SAFE (no feedback) until it is back;
 - one missed deadline holds the last target (still RUN); `degraded_after_misses` in a row
-  → DEGRADED (feedback fades to zero); `recover_after_ok` on-time predictions → RUN.
+  → DEGRADED (feedback fades to zero); misses going on for `safe_after_degraded_s` → SAFE;
+  `recover_after_ok` on-time predictions → RUN.
 Before every required process is up and the first prediction arrived the mode is STARTING
 (no feedback); past the start-up grace it is SAFE, with the reason.
+
+`arms_enable` is the arms' permission to enable their motors: every required process is up
+and no fault is latched. An arm that is enabled stays enabled (its gravity compensation holds
+the arm) whatever happens to the others; the mode decides the feedback.
 """
 
 from __future__ import annotations
@@ -66,6 +73,8 @@ class Supervision:
     consecutive_misses: int = 0
     ok_streak: int = 0
     degraded: bool = False
+    degraded_since: float | None = None   # monotonic s when DEGRADED began
+    fault: str = ""                       # the latched motor fault ("" none)
     first_prediction: bool = False
     health: dict[str, ProcessHealth] = field(default_factory=dict)
     latencies_ms: list[float] = field(default_factory=list)
@@ -103,20 +112,34 @@ class Supervision:
                 self.consecutive_misses = 0
                 self.ok_streak += 1
                 if self.ok_streak >= self.safety.recover_after_ok:
-                    self.degraded = False
+                    self.degraded, self.degraded_since = False, None
             elif self.first_prediction:  # before the first prediction it is start-up, not a miss
                 missed.append(step)
                 self.deadline_misses += 1
                 self.consecutive_misses += 1
                 self.ok_streak = 0
-                if self.consecutive_misses >= self.safety.degraded_after_misses:
-                    self.degraded = True
+                if self.consecutive_misses >= self.safety.degraded_after_misses and not self.degraded:
+                    self.degraded, self.degraded_since = True, now
         return missed
 
     # ---- process health
     def heartbeat(self, process: str, state: str, message: str, now: float) -> None:
         health = self.health.setdefault(process, ProcessHealth())
         health.last_heartbeat, health.state, health.message = now, state, message
+        if state == "fault" and not self.fault:
+            self.fault = f"{process}: {message}"
+
+    def clear_fault(self) -> str:
+        """The operator's acknowledgement: the arms may be enabled again. Returns what was
+        cleared ("" if nothing was latched)."""
+        cleared, self.fault = self.fault, ""
+        for health in self.health.values():
+            if health.state == "fault":  # that report is answered; a new one latches again
+                health.state, health.message = "warn", "fault cleared by the operator"
+        return cleared
+
+    def arms_enable(self, now: float) -> bool:
+        return not self.fault and not self.unhealthy(now)
 
     def set_alive(self, alive: set[str]) -> None:
         for name, health in self.health.items():
@@ -133,14 +156,16 @@ class Supervision:
                 out.append(f"{name}: not running{last_error}")
             elif h.last_heartbeat is None or now - h.last_heartbeat > timeout:
                 out.append(f"{name}: heartbeat late (hung?)")
-            elif h.state == "error":
-                out.append(f"{name}: {h.message or 'error'}")
+            elif h.state in ("error", "fault"):
+                out.append(f"{name}: {h.message or h.state}")
         return out
 
     # ---- the mode
     def mode(self, now: float) -> tuple[str, str]:
         if self.estop:
             return "ESTOP", "e-stop pressed"
+        if self.fault:
+            return "SAFE", f"fault latched: {self.fault}; clear it with `hapticworld fault clear`"
         bad = self.unhealthy(now)
         starting = now - self.started_at < self.safety.startup_grace_s
         if bad:
@@ -153,6 +178,9 @@ class Supervision:
                 return "STARTING", "waiting for the first prediction"
             return "SAFE", "no prediction has arrived"
         if self.degraded:
+            if now - self.degraded_since >= self.safety.safe_after_degraded_s:
+                return "SAFE", (f"deadline misses for {now - self.degraded_since:.1f} s "
+                                f"({self.consecutive_misses} in a row)")
             return "DEGRADED", f"{self.consecutive_misses} deadline misses in a row"
         if self.consecutive_misses:
             return "RUN", "holding the last target (one missed deadline)"

@@ -19,10 +19,12 @@ STALE = 0.05
 WALL = 1_000_000_000_000  # wall-clock ns of "now" in these tests
 
 
-def leader(ramp_s=0.0):
+def leader(ramp_s=0.0, fade_s=0.0, rate_limit=math.inf):
+    """A leader; by default without its fade-in and rate limit (the tests of those set them)."""
     lim = LeaderLimits(feedback_clamp_nm=FB_CLAMP, wire_clamp_nm=WIRE_CLAMP, staleness_s=STALE,
                        status_timeout_s=0.5, velocity_limit=np.full(8, 6.0),
-                       lower=MODEL.limits.lower, upper=MODEL.limits.upper, ramp_s=ramp_s)
+                       lower=MODEL.limits.lower, upper=MODEL.limits.upper, ramp_s=ramp_s,
+                       fade_s=fade_s, rate_limit_nm_per_s=rate_limit)
     c = LeaderControl(MODEL.gravity, lim)
     c.start(0.0)
     return c
@@ -113,6 +115,79 @@ def test_ramps_in_after_enable_and_out_before_disable():
     assert np.allclose(c.compute(1.5, WALL, HOME, np.zeros(8))[0], 0)
 
 
+def test_feedback_comes_back_in_over_the_fade_after_the_velocity_guard_releases():
+    c = leader(fade_s=0.2)
+    dq_fast = np.zeros(8)
+    dq_fast[2] = 7.0
+    rendered = []
+    for k in range(200):                                 # 0.4 s at 500 Hz
+        now = 1.0 + 0.002 * k
+        feed(c, [2.0] * 8, now)
+        rendered.append(wire_minus_gravity(c, now, dq=dq_fast if k < 50 else np.zeros(8))[1][0])
+    assert rendered[49] == 0.0                            # guarded
+    assert 0.0 < rendered[50] <= 2.0 * 0.002 / 0.2 + 1e-9  # not back in one step …
+    assert rendered[50 + 50] == pytest.approx(1.0, abs=0.05)  # … but over the 0.2 s fade
+    assert rendered[-1] == pytest.approx(2.0)
+
+
+def test_the_leader_rate_limits_what_haptics_sends():
+    c = leader(rate_limit=60.0)
+    feed(c, [0.0] * 8, 1.0)
+    wire_minus_gravity(c, 1.0)
+    feed(c, [5.0] * 8, 1.002)                            # a step from haptics (or an intruder)
+    assert wire_minus_gravity(c, 1.002)[1][0] == pytest.approx(60.0 * 0.002)
+    # After a 1 s stall the allowance is that of a bounded dt, not of the whole second.
+    feed(c, [5.0] * 8, 2.002)
+    assert wire_minus_gravity(c, 2.002)[1][0] == pytest.approx(0.12 + 60.0 * 0.01)
+    feed(c, [0.0] * 8, 2.004)                            # dropping toward zero is never held back
+    assert wire_minus_gravity(c, 2.004)[1][0] == 0.0
+
+
+def test_a_stop_fades_feedback_out_first_while_gravity_compensation_holds():
+    c = leader(ramp_s=0.5, fade_s=0.2)
+    g = np.clip(MODEL.gravity(HOME), -WIRE_CLAMP, WIRE_CLAMP)
+    for k in range(600):                                 # enabled and settled by 1.2 s
+        feed(c, [1.0] * 8, 0.002 * k)
+        c.compute(0.002 * k, WALL + int(0.002 * k * 1e9), HOME, np.zeros(8))
+    c.stop(1.2)
+    feed(c, [1.0] * 8, 1.3)
+    wire, feedback = c.compute(1.3, WALL + int(1.3e9), HOME, np.zeros(8))
+    assert np.allclose(feedback, 0.5) and np.allclose(wire, np.clip(g + 0.5, -WIRE_CLAMP, WIRE_CLAMP))
+    feed(c, [1.0] * 8, 1.4)
+    wire, feedback = c.compute(1.4, WALL + int(1.4e9), HOME, np.zeros(8))
+    assert np.allclose(feedback, 0) and np.allclose(wire, g)      # feedback gone, gravity held
+    wire, _ = c.compute(1.65, WALL + int(1.65e9), HOME, np.zeros(8))
+    assert np.allclose(wire, 0.5 * g)                             # then gravity ramps out
+    assert not c.stopped(1.85) and c.stopped(1.9)
+
+
+@settings(max_examples=150, deadline=None)
+@given(events=st.lists(st.tuples(
+    st.sampled_from([0.002, 0.002, 0.002, 0.02, 0.3, 1.5]),          # cycle gaps, stalls among them
+    st.one_of(st.none(), st.lists(st.floats(-20.0, 20.0), min_size=8, max_size=8)),  # a command or none
+    st.sampled_from([0.0, 0.0, 0.03, 0.2]),                          # its stamp's age
+    st.sampled_from(["RUN", "RUN", "DEGRADED", "SAFE", "ESTOP"]),
+    st.booleans(),                                                   # status arrives
+    st.sampled_from([0.0, 0.0, 9.0])),                               # joint speed (guard)
+    min_size=1, max_size=60))
+def test_no_stall_staleness_or_release_makes_feedback_grow_faster_than_the_rate_limit(events):
+    rate, max_dt = 60.0, 0.01
+    c = leader(ramp_s=0.1, fade_s=0.2, rate_limit=rate)
+    now, previous = 0.0, np.zeros(8)
+    for gap, tau, stamp_age, mode, status_arrives, speed in events:
+        now += gap
+        if status_arrives:
+            c.on_status(mode, True, now)
+        if tau is not None:
+            c.on_torque_command(tau, WALL + int((now - stamp_age) * 1e9), True, now)
+        _, feedback = c.compute(now, WALL + int(now * 1e9), HOME, np.full(8, speed))
+        allowance = rate * min(gap, max_dt) + 1e-9
+        assert np.all(feedback <= np.maximum(previous, 0) + allowance)
+        assert np.all(feedback >= np.minimum(previous, 0) - allowance)
+        assert np.all(np.abs(feedback) <= FB_CLAMP)
+        previous = feedback
+
+
 anything = st.floats(allow_nan=True, allow_infinity=True) | st.floats(-1e6, 1e6)
 
 
@@ -179,3 +254,13 @@ def test_follower_ignores_non_finite_commands():
     f = follower()
     f.on_command([math.nan] * 8, 0.0)
     assert f.q_cmd is None
+
+
+def test_follower_moves_no_further_after_a_stall_than_in_one_bounded_cycle():
+    f = follower()                                     # max_speed 1 rad/s
+    target = HOME.copy()
+    target[3] += 1.0
+    f.compute(0.0, HOME, np.zeros(8))
+    f.on_command(target, 1.0)
+    cmds = f.compute(1.0, HOME, np.zeros(8))           # the loop stalled for 1 s
+    assert cmds[3].p == pytest.approx(HOME[3] + 1.0 * 0.01)

@@ -107,3 +107,51 @@ def test_latency_percentiles():
         sup.prediction_arrived(k, k * PERIOD + (0.010 if k < 98 else 0.050))
     assert abs(sup.latency_p50_ms - 10.0) < 1e-6
     assert sup.latency_p99_ms >= 10.0
+
+
+def test_misses_going_on_in_degraded_reach_safe_and_recover_by_themselves():
+    sup = make(degraded_after_misses=2, recover_after_ok=3, safe_after_degraded_s=1.0)
+    for k in range(3):
+        assert step(sup, k, True)[0] == "RUN"
+    modes = [step(sup, k, False)[0] for k in range(3, 20)]     # 1.7 s of misses
+    assert modes[1] == "DEGRADED"
+    first_safe = modes.index("SAFE")
+    # DEGRADED began at the second miss; SAFE comes 1 s (10 steps) later and stays.
+    assert first_safe == 1 + 10 and set(modes[first_safe:]) == {"SAFE"}
+    assert "deadline misses for" in sup.mode(2.0)[1]
+    assert [step(sup, k, True)[0] for k in range(20, 23)] == ["SAFE", "SAFE", "RUN"]
+
+
+def test_a_motor_fault_latches_safe_until_the_operator_clears_it():
+    sup = Supervision(SafetyConfig(), required=["leader", "logger"], started_at=0.0,
+                      period_s=PERIOD, expects_predictions=False)
+    sup.set_alive({"leader", "logger"})
+    for name in ("leader", "logger"):
+        sup.heartbeat(name, "ok", "", 1.0)
+    assert sup.mode(1.0)[0] == "RUN" and sup.arms_enable(1.0)
+    sup.heartbeat("leader", "fault", "joint3 (DM4340, id 0x03): over-temperature (0xB)", 2.0)
+    mode, reason = sup.mode(2.0)
+    assert mode == "SAFE" and "joint3 (DM4340, id 0x03): over-temperature (0xB)" in reason
+    assert "hapticworld fault clear" in reason
+    assert not sup.arms_enable(2.0)
+    # The arm, its motors disabled, reports in again as healthy: the fault stays latched,
+    # however long it waits, and nothing may enable the arm.
+    for t in (2.1, 5.0, 60.0):
+        sup.heartbeat("leader", "warn", "motors disabled: fault latched", t)
+        sup.heartbeat("logger", "ok", "", t)
+        assert sup.mode(t)[0] == "SAFE" and not sup.arms_enable(t)
+    assert "over-temperature" in sup.clear_fault()
+    assert sup.mode(60.0)[0] == "RUN" and sup.arms_enable(60.0)
+    # A new fault report latches again.
+    sup.heartbeat("leader", "fault", "joint1 (DM8009, id 0x01): no reply", 61.0)
+    assert sup.mode(61.0)[0] == "SAFE" and "joint1" in sup.fault
+
+
+def test_arms_may_not_enable_until_every_process_is_up():
+    sup = Supervision(SafetyConfig(), required=["leader", "inference"], started_at=0.0,
+                      period_s=PERIOD)
+    sup.set_alive({"leader", "inference"})
+    sup.heartbeat("leader", "ok", "waiting for the rig", 0.5)
+    assert not sup.arms_enable(0.5)                  # inference has not sent a heartbeat yet
+    sup.heartbeat("inference", "ok", "", 0.6)
+    assert sup.arms_enable(0.6)

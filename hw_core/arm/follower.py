@@ -1,7 +1,8 @@
 """The follower arm's control law, pure: MIT-mode PD tracking of the commanded positions.
 
 Each motor gets p_ref = the commanded position (clipped to the joint limits and moved at most
-`max_speed`·dt per cycle: the velocity guard), kp/kd = OpenArm's follower gains (ramped in
+`max_speed`·dt per cycle: the velocity guard, with dt bounded so that a stalled loop or a
+burst of commands after one never moves the arm further in one cycle), kp/kd = OpenArm's follower gains (ramped in
 over `ramp_s`), t_ff = g(q) if gravity feed-forward is on. When commands stop for longer
 than `command_timeout_s` the arm holds where it is and says so; before the first command it
 holds the position it was enabled at.
@@ -26,6 +27,7 @@ class FollowerGains:
     upper: np.ndarray
     command_timeout_s: float = 0.2
     ramp_s: float = 0.5
+    max_dt_s: float = 0.01            # a longer cycle (a stall) counts as this long
 
 
 class FollowerControl:
@@ -52,7 +54,7 @@ class FollowerControl:
 
     def compute(self, now: float, q: np.ndarray, dq: np.ndarray) -> list[MitCommand]:
         g = self.gains
-        dt = max(0.0, now - self.last_time) if self.last_time is not None else 0.0
+        dt = min(max(0.0, now - self.last_time), g.max_dt_s) if self.last_time is not None else 0.0
         self.last_time = now
         fresh = self.q_cmd is not None and now - self.cmd_arrival <= g.command_timeout_s
         if fresh:

@@ -1,22 +1,28 @@
 """The leader arm's control law, pure: what torque goes on the wire this CAN cycle.
 
-    τ_wire = clamp_wire( ramp · ( g(q) + w · clamp_fb(τ_fb) ) )
+    τ_wire = clamp_wire( r_g · g(q) + rate_limit( r_fb · w · clamp_fb(τ_fb) ) )
 
 - g(q): the leader's own gravity compensation (always on while enabled);
 - τ_fb: the newest TorqueCommand from haptics; its weight w is 1 while it is fresh, fades
   linearly to 0 between half the staleness limit and the limit (a command older than the
   limit is never applied), and is 0 unless the supervisor's newest status allows feedback
   (RUN or DEGRADED, which haptics fades itself), the status is fresh, the command says
-  feedback_on, and no joint moves faster than its velocity guard;
+  feedback_on, and no joint moves faster than its velocity guard. w drops at once but comes
+  back in over `fade_s` (commands fresh again, the guard released), never in one step;
 - joint-limit guard: feedback that would push a joint further past its limit is dropped;
-- ramp: 0 → 1 over `ramp_s` after enabling and back to 0 before disabling, so the operator
-  never feels a step;
+- rate_limit: the leader's own, whatever haptics sent: no joint's feedback grows faster than
+  `rate_limit_nm_per_s` (falling toward zero is never held back: that is the safe way), with
+  the cycle's dt bounded so that a stalled loop gains no allowance;
+- r_g, r_fb: 0 → 1 over `ramp_s` after enabling; at a stop the feedback fades out first (over
+  `fade_s`) while gravity compensation holds, then gravity ramps out over `ramp_s`, so the
+  operator never feels a step;
 - clamp_fb / clamp_wire: the task's per-joint feedback clamp and the wire clamp, last.
 Every input is distrusted: non-finite values become 0 before the clamps.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -37,6 +43,9 @@ class LeaderLimits:
     lower: np.ndarray                 # (8,) rad
     upper: np.ndarray                 # (8,) rad
     ramp_s: float = 0.5
+    fade_s: float = 0.2               # feedback comes back in over this long
+    rate_limit_nm_per_s: float = 60.0
+    max_dt_s: float = 0.01            # a longer cycle (a stall) counts as this long
 
 
 class LeaderControl:
@@ -56,6 +65,9 @@ class LeaderControl:
         self.enabled_at: float | None = None
         self.stopping_at: float | None = None
         self.reason = ""                 # why feedback is off right now (for the heartbeat)
+        self.weight = 0.0                # w as applied: falls at once, rises over fade_s
+        self.feedback = np.zeros(8)      # the feedback part last put on the wire
+        self.last_time: float | None = None
 
     # ---- inputs
     def on_torque_command(self, tau, stamp_ns: int, feedback_on: bool, now: float, step: int = -1) -> None:
@@ -76,17 +88,22 @@ class LeaderControl:
             self.stopping_at = now
 
     def stopped(self, now: float) -> bool:
-        return self.stopping_at is not None and now - self.stopping_at >= self.limits.ramp_s
+        lim = self.limits
+        return self.stopping_at is not None and now - self.stopping_at >= lim.fade_s + lim.ramp_s
 
     # ---- the law
-    def ramp(self, now: float) -> float:
+    def ramps(self, now: float) -> tuple[float, float]:
+        """(r_g, r_fb): the gravity and feedback scales of the enable / stop ramps."""
         if self.enabled_at is None:
-            return 0.0
-        up = min(1.0, (now - self.enabled_at) / self.limits.ramp_s) if self.limits.ramp_s > 0 else 1.0
+            return 0.0, 0.0
+        lim = self.limits
+        up = _fraction(now - self.enabled_at, lim.ramp_s)
         if self.stopping_at is None:
-            return up
-        down = 1.0 - (now - self.stopping_at) / self.limits.ramp_s if self.limits.ramp_s > 0 else 0.0
-        return max(0.0, min(up, down))
+            return up, up
+        since = now - self.stopping_at
+        feedback_down = 1.0 - _fraction(since, lim.fade_s)
+        gravity_down = 1.0 - _fraction(since - lim.fade_s, lim.ramp_s)
+        return min(up, gravity_down), min(up, feedback_down)
 
     def feedback_weight(self, now: float, now_wall_ns: int, dq: np.ndarray) -> float:
         lim = self.limits
@@ -110,12 +127,35 @@ class LeaderControl:
     def compute(self, now: float, now_wall_ns: int, q: np.ndarray, dq: np.ndarray):
         """(τ_wire, τ_feedback) for this cycle, both (8,) N·m."""
         lim = self.limits
+        dt = 0.0 if self.last_time is None else min(max(0.0, now - self.last_time), lim.max_dt_s)
+        self.last_time = now
         q = np.where(np.isfinite(q), q, 0.0)
-        feedback = self.feedback_weight(now, now_wall_ns, dq) * clamp(self.tau_cmd, lim.feedback_clamp_nm)
+        wanted = self.feedback_weight(now, now_wall_ns, dq)
+        rise = dt / lim.fade_s if lim.fade_s > 0 else 1.0
+        self.weight = min(wanted, self.weight + rise)
+        r_gravity, r_feedback = self.ramps(now)
+        feedback = r_feedback * self.weight * clamp(self.tau_cmd, lim.feedback_clamp_nm)
         # Joint-limit guard: never push a joint further out of its range.
         feedback = np.where((q > lim.upper) & (feedback > 0), 0.0, feedback)
         feedback = np.where((q < lim.lower) & (feedback < 0), 0.0, feedback)
+        max_change = lim.rate_limit_nm_per_s * dt if math.isfinite(lim.rate_limit_nm_per_s) else math.inf
+        self.feedback = clamp(limit_growth(self.feedback, feedback, max_change), lim.feedback_clamp_nm)
         gravity = self.gravity(q) if self.gravity_compensation else np.zeros(8)
-        r = self.ramp(now)
-        wire = clamp(r * (gravity + feedback), lim.wire_clamp_nm)
-        return wire, r * feedback
+        wire = clamp(r_gravity * gravity + self.feedback, lim.wire_clamp_nm)
+        return wire, self.feedback.copy()
+
+
+def _fraction(elapsed_s: float, span_s: float) -> float:
+    """How far through a ramp of `span_s` we are, 0..1 (a zero span is done at once)."""
+    if span_s <= 0:
+        return 1.0 if elapsed_s >= 0 else 0.0
+    return min(1.0, max(0.0, elapsed_s / span_s))
+
+
+def limit_growth(previous: np.ndarray, wanted: np.ndarray, max_change_nm: float) -> np.ndarray:
+    """`wanted`, except that no joint's torque grows away from zero by more than
+    `max_change_nm` beyond where it was (a sign change starts again from zero). Falling toward
+    zero is never held back."""
+    low = np.minimum(previous, 0.0) - max_change_nm
+    high = np.maximum(previous, 0.0) + max_change_nm
+    return np.clip(wanted, low, high)
