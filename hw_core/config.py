@@ -16,6 +16,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hw_core.config_ranges import check_ranges
 from hw_core.paths import REPO_ROOT, TASKS
 from hw_core.transport import TlsConfig, TransportConfig
 from schemas import N_JOINTS
@@ -266,8 +267,6 @@ class TaskConfig:
         for name in self.rig.processes:
             if name not in PROCESS_NAMES:
                 bad("[rig] processes", f"unknown process {name!r} (known: {', '.join(PROCESS_NAMES)})")
-        if self.safety.staleness_ms <= 0:
-            bad("[safety] staleness_ms", "must be > 0")
         if self.safety.degraded_after_misses < 1:
             bad("[safety] degraded_after_misses", "must be ≥ 1")
         if not 1 <= self.camera.jpeg_quality <= 100:
@@ -328,8 +327,6 @@ class TaskConfig:
                                                      f"press_hold_s = {one_press:g} s")
             if arm.fault.kind not in FAULT_KINDS:
                 bad(f"[{role}.fault] kind", f"must be one of {', '.join(FAULT_KINDS)}")
-            if arm.loop_hz < 100 or arm.publish_hz <= 0:
-                bad(f"[{role}] loop_hz", "the CAN loop needs ≥ 100 Hz and publish_hz > 0")
         h = self.haptics
         if h.source not in ("prediction", "follower"):
             bad("[haptics] source", f"{h.source!r}: must be prediction or follower")
@@ -337,12 +334,13 @@ class TaskConfig:
             bad("[sim] task", f"{self.sim.task!r}: one of {', '.join(SIM_TASKS)}")
         if h.filter not in ("kalman", "lowpass"):
             bad("[haptics] filter", f"{h.filter!r}: must be kalman or lowpass")
-        if len(h.gain) != N_JOINTS or any(g < 0 for g in h.gain):
-            bad("[haptics] gain", f"expected {N_JOINTS} numbers ≥ 0")
+        if len(h.gain) != N_JOINTS:
+            bad("[haptics] gain", f"expected {N_JOINTS} numbers, got {len(h.gain)}")
         if self.robot.mount not in ("body", "table"):
             bad("[robot] mount", "must be body or table")
         if not 0 <= self.inference.learned.threads <= 64:
             bad("[inference.learned] threads", "must be 0 (automatic) or 1…64")
+        check_ranges(self, bad)  # every numeric safety key within its allowed range
 
     @property
     def period_s(self) -> float:
