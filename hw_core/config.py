@@ -19,7 +19,7 @@ from pathlib import Path
 from hw_core.config_ranges import check_ranges
 from hw_core.paths import REPO_ROOT, TASKS
 from hw_core.transport import TlsConfig, TransportConfig
-from schemas import N_JOINTS
+from schemas import JOINT_NAMES, N_JOINTS
 
 PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics", "viewer", "sim_follower")
 DEVICES = ("emulated", "real")
@@ -327,6 +327,8 @@ class TaskConfig:
                                                      f"press_hold_s = {one_press:g} s")
             if arm.fault.kind not in FAULT_KINDS:
                 bad(f"[{role}.fault] kind", f"must be one of {', '.join(FAULT_KINDS)}")
+            if arm.fault.motor not in JOINT_NAMES:
+                bad(f"[{role}.fault] motor", f"{arm.fault.motor!r} is not one of {', '.join(JOINT_NAMES)}")
         h = self.haptics
         if h.source not in ("prediction", "follower"):
             bad("[haptics] source", f"{h.source!r}: must be prediction or follower")

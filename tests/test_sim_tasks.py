@@ -1,6 +1,8 @@
-"""The three tasks' physics: success checks on scripted successful and unsuccessful
-trajectories, the kettlebells' resistance ordered by mass, and the wipe's deeper press that
-raises the torque while the view barely changes. No timed assertions; every loop is bounded."""
+"""The tasks' physics: success checks on scripted successful and unsuccessful trajectories, the
+kettlebells' resistance ordered by mass, the wipe's deeper press that raises the torque while
+the view barely changes, and the microwave door that opens only when its handle is held, pulls
+back harder the further it is open and swings shut when let go. No timed assertions; every loop
+is bounded."""
 
 import numpy as np
 import pytest
@@ -182,3 +184,90 @@ def test_wipe_pressing_deeper_raises_torque_while_the_view_barely_changes(wipe_w
     moved = run_waypoints(w, op, [Waypoint(op.tip + [0.0, 0.016, 0.0], op.motions.gripper_closed)] * 8)[-1]
     free_change = np.abs(moved.frames[128].astype(float) - lifted.frames[128]).mean()
     assert pressed_change < 0.5 * free_change, (pressed_change, free_change)
+
+
+# ----------------------------------------------------------------------------- microwave
+@pytest.fixture(scope="module")
+def microwave_world():
+    with SimWorld("microwave", render=False) as world:
+        yield world
+
+
+def pull_door(world, goal_deg: float, short_m: float = 0.0):
+    """Grasp the shut door's handle (or `short_m` short of it: the fingers close on nothing) and
+    pull along the handle's arc toward goal_deg; the steps of the grasp and of the pull."""
+    world.reset(seed=0)
+    op = operator_for(world, seed=0)
+    t = world.task.targets(world.model, world.data)
+    approach = op._approach()
+    offset = -approach * short_m
+    grasp = run_waypoints(world, op, op.motions.grasp(op.tip, t["handle_centre"] + offset, approach, close_rad=0.0))
+    pull = run_waypoints(world, op, op.motions.door_arc(t["hinge"], t["yaw"], 0.0, np.radians(goal_deg), 0.1, 0.0,
+                                                        offset))
+    return grasp, pull
+
+
+def door_deg(result) -> float:
+    return result.object_state["values"]["door_angle_deg"]
+
+
+def test_microwave_success_fires_once_the_door_is_open_45_deg(microwave_world):
+    w = microwave_world
+    start = w.reset(seed=1)
+    assert abs(door_deg(start)) < 0.5 and not w.success() and not start.object_state["success"]
+    task = w.task
+    task.place(w.model, w.data, task.hinge, task.yaw, np.radians(44.0))
+    assert not w.success()
+    task.place(w.model, w.data, task.hinge, task.yaw, np.radians(46.0))
+    assert w.success()
+
+
+def test_microwave_spring_closes_the_released_door_through_its_damping(microwave_world):
+    w = microwave_world
+    w.reset(seed=1)
+    op = operator_for(w, seed=0)
+    run_waypoints(w, op, op.motions.path(op.tip, [[0.22, -0.42, 0.5]], 0.2))  # out of the door's way
+    w.task.place(w.model, w.data, w.task.hinge, w.task.yaw, np.radians(70.0))
+    results = [w.step(w.q_cmd) for _ in range(15)]
+    angles = [door_deg(r) for r in results]
+    assert not any(r.object_state["contact"] for r in results)
+    assert 40.0 < angles[0] < 65.0          # swinging back, slowed by the damping
+    assert np.all(np.diff(angles[:4]) < 0)  # closing ...
+    assert abs(angles[-1]) < 1.0            # ... until shut (held against its stop by the preload)
+
+
+def test_microwave_grasped_pull_opens_the_door_and_the_arm_feels_it(microwave_world):
+    w = microwave_world
+    grasp, pull = pull_door(w, 60.0)
+    assert grasp[-1].object_state["values"]["handle_held"] == 1.0
+    held_angles = [door_deg(r) for r in pull]
+    assert held_angles[-1] >= 50.0 and w.success()          # the door follows the handle's arc
+    assert np.all(np.diff(held_angles) > -0.5)
+    assert all(r.object_state["values"]["handle_held"] == 1.0 for r in pull)
+    held = [float(np.linalg.norm((r.tau - r.tau_cmd)[:7])) for r in pull]
+    early = held[int(np.argmax(np.array(held_angles) > 15.0))]
+    assert held[-1] > early + 1.5, (early, held[-1])        # the spring pulls back harder as the door opens
+
+    _, missed_pull = pull_door(w, 60.0, short_m=0.045)        # the same pull, closed 4.5 cm short of the bar
+    assert max(abs(door_deg(r)) for r in missed_pull) < 1.0 and not w.success()
+    assert not any(r.object_state["contact"] for r in missed_pull)
+    missed = [float(np.linalg.norm((r.tau - r.tau_cmd)[:7])) for r in missed_pull]
+    assert held[-1] > 3.0 * missed[-1] and held[-1] - missed[-1] > 2.0, (held[-1], missed[-1])
+    assert pull[-1].tau[7] > 1.0 and abs(missed_pull[-1].tau[7]) < 0.2  # the gripper squeezes the bar, or nothing
+
+
+def test_microwave_play_varies_the_gripper_and_opens_the_door(microwave_world):
+    w = microwave_world
+    w.reset(seed=1)
+    op = operator_for(w, seed=1)
+    grip, held, angles = [], [], []
+    for _ in range(150):
+        q = op.next_command()
+        r = w.step(q)
+        grip.append(q[7])
+        held.append(r.object_state["values"]["handle_held"])
+        angles.append(door_deg(r))
+    assert min(grip) < -0.6 and max(grip) > -0.05 and np.std(grip) > 0.2
+    assert len(set(np.round(grip, 2))) > 10                  # open, closing, closed, loosened: not two values
+    assert 0.1 < np.mean(held) < 0.9 and max(angles) > 30.0
+    assert "open_door" in op.history and len(set(op.history)) >= 3

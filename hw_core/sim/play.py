@@ -3,7 +3,9 @@
 Like a person playing with the scene, it strings together short motions chosen at random:
 random pushes in random directions, pivots (full ones, partial ones released halfway, and
 horizontal pushes that leave the friction cone), wipes in different directions, partial wipes
-and wipes that miss the board, presses, free motion without contact, and grasp/release. Each
+and wipes that miss the board, presses, door pulls (the handle grasped, the door pulled to a
+random angle, pushed back or let go; grasps that miss the handle), free motion without contact,
+and grasp/release. Each
 motion yields tool-tip waypoints, one per 10 Hz step; each waypoint becomes joint positions by
 damped-least-squares IK on the project's RobotModel (ik.py), warm-started from the previous
 command, with the task's tool axis held along its direction (ToolUse). Motions that touch
@@ -26,6 +28,7 @@ from hw_core.sim.ik import TcpIK
 from hw_core.sim.scene import TABLE_TOP_Z
 from hw_core.sim.tasks import Task
 from hw_core.sim.tasks.box_pivot import BOX_HALF_M, PUSH_HEIGHT_M, pivot_corner
+from hw_core.sim.tasks.microwave import DOOR_CENTRE, DOOR_HALF_M, DOOR_WIDTH_M, door_rotation, handle_position
 
 STEP_S = 0.1
 REACH_X = (0.17, 0.43)     # m, where free motion sends the tip (reachable, see scene.py)
@@ -33,6 +36,7 @@ REACH_Y = (-0.42, 0.02)
 FREE_Z = (TABLE_TOP_Z + 0.08, TABLE_TOP_Z + 0.22)  # height band of free motion
 GRIPPER_OPEN_RAD = -0.9
 IK_ITERATIONS = 20         # per 10 Hz step, warm-started
+DOOR_CLEARANCE_M = 0.12    # free motion in the microwave scene keeps the tip this far in front of the door
 MAX_JOINT_STEP_RAD = 0.25  # largest change of a joint command per 10 Hz step (2.5 rad/s)
 
 
@@ -141,6 +145,33 @@ class Motions:
         up = out[-1].tip + [0.0, 0.0, 0.07]
         return out + self.path(out[-1].tip, [up, up - u * 0.05], 0.1)
 
+    def grasp(self, at, grasp_point, approach, close_rad: float, open_rad: float = GRIPPER_OPEN_RAD,
+              standoff_m: float = 0.08) -> list[Waypoint]:
+        """Come in along `approach` (the way the fingers point) onto `grasp_point` with the gripper
+        open, close on it (commanding `close_rad`, past the object: the fingers stop on it), hold."""
+        a = np.asarray(approach, float) / np.linalg.norm(approach)
+        g = np.asarray(grasp_point, float)
+        before = g - a * standoff_m
+        out = self.path(at, [before], 0.2) + self.hold(before, 3, open_rad)
+        out += self.path(before, [g], 0.08, open_rad)
+        return out + [Waypoint(g, float(c)) for c in np.linspace(open_rad, close_rad, 5)] + self.hold(g, 3, close_rad)
+
+    def release(self, at, approach, open_rad: float = GRIPPER_OPEN_RAD, back_m: float = 0.08) -> list[Waypoint]:
+        """Open the gripper where it is, back off against `approach`, close it again."""
+        a = np.asarray(approach, float) / np.linalg.norm(approach)
+        back = np.asarray(at, float) - a * back_m
+        return self.hold(at, 3, open_rad) + self.path(at, [back], 0.12, open_rad) + self.hold(back, 2)
+
+    def door_arc(self, hinge, yaw: float, from_rad: float, to_rad: float, speed: float, gripper: float,
+                 offset=(0.0, 0.0, 0.0)) -> list[Waypoint]:
+        """The tip along the path the microwave's handle takes as the door turns from `from_rad`
+        to `to_rad` (plus `offset`, world), the handle moving at `speed` [m/s]."""
+        start, end = handle_position(hinge, yaw, from_rad), handle_position(hinge, yaw, to_rad)
+        radius = np.linalg.norm((start - np.asarray(hinge, float))[:2])
+        n = max(1, int(np.ceil(radius * abs(to_rad - from_rad) / (speed * STEP_S))))
+        return [Waypoint(handle_position(hinge, yaw, a) + offset, gripper)
+                for a in np.linspace(from_rad, to_rad, n + 1)[1:]]
+
     def grasp_release(self, at, grasp_point, close_rad: float, open_rad: float = GRIPPER_OPEN_RAD,
                       lift_m: float = 0.03) -> list[Waypoint]:
         """Open, come down over `grasp_point`, close on it (commanding `close_rad`, past the
@@ -232,6 +263,10 @@ class PlayOperator:
         if self.task.name == "kettlebell":
             return {**common, "push": (0.6, self.play_push_kettlebell),
                     "grasp_release": (0.25, self.play_grasp_kettlebell)}
+        if self.task.name == "microwave":
+            return {"free_motion": (0.15, self.play_free_motion_clear_of_door),
+                    "open_door": (0.4, self.play_open_door), "miss_handle": (0.15, self.play_miss_handle),
+                    "grasp_release": (0.15, self.play_grasp_handle), "push_door": (0.1, self.play_push_door)}
         return common
 
     def _free_point(self) -> np.ndarray:
@@ -331,6 +366,95 @@ class PlayOperator:
         bell = self._kettlebell()
         handle = bell["centre"] + [0.0, 0.0, 1.35 * bell["radius"]]
         return self.motions.grasp_release(self.tip, handle, close_rad=0.0, lift_m=0.02)
+
+    # microwave
+    def _approach(self) -> np.ndarray:
+        """The way the fingers point (the tool is held along it): onto the handle."""
+        d = np.asarray(self.task.tool.direction, float)
+        return d / np.linalg.norm(d)
+
+    def _open_rad(self) -> float:
+        return float(self.rng.uniform(GRIPPER_OPEN_RAD - 0.1, GRIPPER_OPEN_RAD + 0.2))
+
+    def play_open_door(self) -> list[Waypoint]:
+        """Grasp the closed door's handle, pull the door to a random angle (some below, most
+        past the 45 deg of success), hold; then push it back shut and let go, or let go there
+        (the spring swings it shut)."""
+        t = self.targets_fn()
+        approach, open_rad = self._approach(), self._open_rad()
+        error = self.rng.normal(0.0, 0.003, 3)  # the grasp lands a little off the bar's centre
+        handle = handle_position(t["hinge"], t["yaw"], 0.0) + error
+        out = self.motions.grasp(self.tip, handle, approach, close_rad=0.0, open_rad=open_rad)
+        goal, speed = np.radians(self.rng.uniform(15.0, 95.0)), float(self.rng.uniform(0.05, 0.15))
+        out += self.motions.door_arc(t["hinge"], t["yaw"], 0.0, goal, speed, 0.0, error)
+        out += self.motions.hold(out[-1].tip, int(self.rng.integers(0, 8)), 0.0)
+        if self.rng.random() < 0.6:  # back shut, a little past closed: against the stop
+            out += self.motions.door_arc(t["hinge"], t["yaw"], goal, -0.03, speed, 0.0, error)
+        return out + self.motions.release(out[-1].tip, approach, open_rad)
+
+    def play_miss_handle(self) -> list[Waypoint]:
+        """The same grasp and pull, aimed beside the handle or short of it: the fingers close on
+        nothing and the door stays shut."""
+        t = self.targets_fn()
+        approach, open_rad = self._approach(), self._open_rad()
+        if self.rng.random() < 0.5:
+            offset = -approach * float(self.rng.uniform(0.035, 0.06))            # short of the bar
+        else:
+            along_door = door_rotation(t["yaw"], 0.0) @ np.array([0.0, 1.0, 0.0])
+            offset = along_door * float(self.rng.choice([-1.0, 1.0]) * self.rng.uniform(0.065, 0.09))
+        handle = handle_position(t["hinge"], t["yaw"], 0.0)
+        out = self.motions.grasp(self.tip, handle + offset, approach, close_rad=0.0, open_rad=open_rad)
+        goal, speed = np.radians(self.rng.uniform(15.0, 95.0)), float(self.rng.uniform(0.05, 0.15))
+        out += self.motions.door_arc(t["hinge"], t["yaw"], 0.0, goal, speed, 0.0, offset)
+        return out + self.motions.release(out[-1].tip, approach, open_rad)
+
+    def play_grasp_handle(self) -> list[Waypoint]:
+        """Grasp the handle, squeeze harder and looser, let go without pulling."""
+        t = self.targets_fn()
+        approach, open_rad = self._approach(), self._open_rad()
+        handle = handle_position(t["hinge"], t["yaw"], 0.0) + self.rng.normal(0.0, 0.003, 3)
+        out = self.motions.grasp(self.tip, handle, approach, close_rad=0.0, open_rad=open_rad)
+        loose = float(self.rng.uniform(-0.2, -0.1))  # still on the bar (~-0.21 rad), barely pressing
+        squeeze = list(np.linspace(0.0, loose, 3)) + [loose] * int(self.rng.integers(1, 5)) + [0.0] * 3
+        out += [Waypoint(handle, float(g)) for g in squeeze]
+        return out + self.motions.release(handle, approach, open_rad)
+
+    def play_push_door(self) -> list[Waypoint]:
+        """Press the closed fingertips on the shut door somewhere beside the handle: it cannot
+        go further in, so the torque rises while nothing moves."""
+        t = self.targets_fn()
+        approach = self._approach()
+        spot = np.array([DOOR_CENTRE[0] - DOOR_HALF_M[0], -self.rng.uniform(0.04, DOOR_WIDTH_M - 0.06),
+                         self.rng.uniform(0.05, 0.15)])  # door frame: on its outer face
+        face = t["hinge"] + door_rotation(t["yaw"], 0.0) @ spot
+        tip_at_contact = face - approach * 0.02  # the fingertips are 2 cm past the tip
+        return self.motions.push(self.tip, tip_at_contact, approach, float(self.rng.uniform(0.005, 0.02)),
+                                 speed=float(self.rng.uniform(0.04, 0.08)), lift_m=0.03)
+
+    def play_free_motion_clear_of_door(self) -> Iterator[Waypoint]:
+        """Free motion that touches nothing: back out to DOOR_CLEARANCE_M in front of the door,
+        wait for it to be shut, then move among random points in front of it."""
+        t = self.targets_fn()
+        into, hinge = t["into_cabinet"], t["hinge"]
+
+        def depth(p) -> float:  # how far p lies behind the clearance plane
+            return float((np.asarray(p) - hinge) @ into + DOOR_CLEARANCE_M)
+
+        here = self.tip.copy()
+        if depth(here) > 0:
+            out = self.motions.path(here, [here - into * depth(here)], 0.1)
+            yield from out
+            here = out[-1].tip
+        for _ in range(15):
+            if self.targets_fn()["door_angle_rad"] < np.radians(5.0):
+                break
+            yield Waypoint(here, self.motions.gripper_closed)
+        goals = [p for p in (self._free_point() for _ in range(20)) if depth(p) < 0][:int(self.rng.integers(1, 3))]
+        if goals:
+            yield from self.motions.path(here, goals, float(self.rng.uniform(0.08, 0.25)))
+            yield from self.motions.hold(goals[-1], int(self.rng.integers(0, 6)))
+        else:
+            yield from self.motions.hold(here, 3)
 
     def _random_push(self, centre, radius: float, height: float) -> list[Waypoint]:
         """A push through an object of this radius from a random side."""

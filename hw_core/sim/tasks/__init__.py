@@ -1,11 +1,13 @@
-"""The three task scenes: `wipe`, `box_pivot`, `kettlebell` (one file each)."""
+"""The four task scenes: `wipe`, `box_pivot`, `kettlebell`, `microwave` (one file each)."""
 
 from hw_core.sim.tasks.base import Task, ToolUse
 from hw_core.sim.tasks.box_pivot import BoxPivotTask
 from hw_core.sim.tasks.kettlebell import KettlebellTask
+from hw_core.sim.tasks.microwave import MicrowaveTask
 from hw_core.sim.tasks.wipe import WipeTask
 
-TASKS = {"wipe": WipeTask, "box_pivot": BoxPivotTask, "kettlebell": KettlebellTask}
+TASKS = {"wipe": WipeTask, "box_pivot": BoxPivotTask, "kettlebell": KettlebellTask,
+         "microwave": MicrowaveTask}
 TASK_NAMES = tuple(TASKS)
 
 
@@ -16,4 +18,4 @@ def make_task(name: str) -> Task:
     return TASKS[name]()
 
 
-__all__ = ["BoxPivotTask", "KettlebellTask", "TASKS", "TASK_NAMES", "Task", "ToolUse", "WipeTask", "make_task"]
+__all__ = ["BoxPivotTask", "KettlebellTask", "MicrowaveTask", "TASKS", "TASK_NAMES", "Task", "ToolUse", "WipeTask", "make_task"]

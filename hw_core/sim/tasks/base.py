@@ -34,7 +34,7 @@ class ToolUse:
 
 @dataclass
 class Task:
-    """Base of the three tasks; subclasses fill in the scene and the checks."""
+    """Base of the task scenes; subclasses fill in the scene and the checks."""
 
     name: str = "task"
     tool: ToolUse = field(default_factory=ToolUse)
