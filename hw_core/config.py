@@ -24,8 +24,8 @@ from schemas import JOINT_NAMES, N_JOINTS
 PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics", "viewer", "sim_follower")
 DEVICES = ("emulated", "real")
 PREDICTORS = ("replay", "virtual_wall", "physics", "learned")
-SIM_TASKS = ("wipe", "box_pivot", "kettlebell")
-FAULT_KINDS = ("none", "over_temperature", "over_current", "silence", "corrupt")
+SIM_TASKS = ("wipe", "box_pivot", "kettlebell", "microwave")
+FAULT_KINDS = ("none", "over_temperature", "over_current", "silence", "corrupt", "late", "wrong_type")
 
 
 class ConfigError(ValueError):
@@ -110,9 +110,11 @@ class WallConfig:
 
 @dataclass
 class FaultConfig:
-    """A fault injected into an emulated arm `after_s` seconds after enabling (fault drills)."""
+    """A fault injected into an emulated arm `after_s` seconds after enabling (fault drills);
+    `wrong_type` is there from the start: the motor's ranges are another type's, so enabling
+    is refused."""
 
-    kind: str = "none"                     # none, over_temperature, over_current, silence, corrupt
+    kind: str = "none"                     # none, over_temperature, over_current, silence, corrupt, late, wrong_type
     motor: str = "joint3"
     after_s: float = 2.0
 
@@ -130,6 +132,7 @@ class ArmSection:
     loop_hz: float = 500.0
     publish_hz: float = 100.0
     motor_command_timeout_ms: float = 300.0  # motors drop out of enable without commands (0xD)
+    motor_late_limit: int = 50             # a motor late on this many of its last 100 commands is a fault
     ramp_s: float = 0.5
     velocity_limit_rad_s: list[float] = field(default_factory=lambda: [6.0] * 8)
     gravity_compensation: bool = True      # leader: its own g(q); follower: g(q) feed-forward
@@ -187,7 +190,7 @@ class VirtualWallConfig:
 class PhysicsConfig:
     """The MuJoCo world as the predictor (hw_core/sim): the reference for the learned model."""
 
-    task: str = "wipe"                     # wipe, box_pivot, kettlebell
+    task: str = "wipe"                     # wipe, box_pivot, kettlebell, microwave
     seed: int = 0
     image_size: int = 128
 
@@ -223,7 +226,7 @@ class InferenceConfig:
 class SimConfig:
     """The simulated follower (processes/sim_follower.py): which MuJoCo task scene, which seed."""
 
-    task: str = "wipe"                     # wipe, box_pivot, kettlebell
+    task: str = "wipe"                     # wipe, box_pivot, kettlebell, microwave
     seed: int = 0
 
 

@@ -65,7 +65,7 @@ def register(sub) -> None:
     rob.add_argument("--json", action="store_true", help="print one JSON object")
     rob.set_defaults(func=cmd_robot)
     sim = bench.add_parser("sim", help="MuJoCo steps/s, rendered frames/s, time for 100 play episodes")
-    sim.add_argument("--task", default="wipe", choices=["wipe", "box_pivot", "kettlebell"])
+    sim.add_argument("--task", default="wipe", choices=["wipe", "box_pivot", "kettlebell", "microwave"])
     sim.add_argument("--episodes", type=int, default=3, help="episodes actually generated (then extrapolated to 100)")
     sim.add_argument("--json", action="store_true", help="print one JSON object")
     sim.set_defaults(func=cmd_sim)

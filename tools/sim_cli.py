@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 USAGE_ERROR = 2
-TASK_NAMES = ("wipe", "box_pivot", "kettlebell")  # hw_core.sim.tasks.TASK_NAMES (not imported: fast --help)
+TASK_NAMES = ("wipe", "box_pivot", "kettlebell", "microwave")  # hw_core.sim.tasks.TASK_NAMES (not imported: fast --help)
 
 
 class ProgressBar:
