@@ -78,6 +78,7 @@ ARM_RANGES: dict[str, Range] = {
     "bitrate": Range(0, 10_000_000, "bit/s", low_open=True),
     "data_bitrate": Range(0, 10_000_000, "bit/s", low_open=True),
     "motor_command_timeout_ms": Range(10.0, 1000.0, "ms"),          # motors drop out ≤ 1 s after the host dies
+    "motor_late_limit": Range(1, 100, "of the last 100 commands"),  # hw_core/can/bus.py ArmConfig.late_window
     "ramp_s": Range(0.0, 5.0, "s"),
     "velocity_limit_rad_s": Range(0.0, math.inf, "rad/s", low_open=True),
     "kp": Range(0.0, KP_MAX, "N·m/rad"),                            # the MIT frame's range

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hw_core.can.bus import ArmConfig, BusConfig, MotorBus, MotorFault, MotorsNotAnswering
+from hw_core.can.bus import ArmConfig, BusConfig, MotorBus, MotorFault, MotorMismatch, MotorsNotAnswering
 from hw_core.can.emulator import ArmEmulator, RigidJointsPlant
 from hw_core.can.emulator_server import EmulatedBus
 from hw_core.can.protocol import MitCommand, MotorState, Register
@@ -213,6 +213,140 @@ def test_command_timeout_drops_motors_out_with_0xD(emulated):
             mb.send_mit(HOLD)
         assert set(caught.value.codes) == {0xD}
         assert "joint1 (DM8009, id 0x01): communication lost (command timeout) (0xD)" in str(caught.value)
+
+
+# --- motors are checked, not trusted -------------------------------------------------------------
+
+
+def test_enable_refuses_a_motor_whose_ranges_are_another_types():
+    emu = ArmEmulator(RigidJointsPlant(), actual_types={"joint3": "DM4310"})
+    with EmulatedBus(emu) as emulated:
+        with MotorBus(emulated.bus_config, ARM) as mb:
+            with pytest.raises(MotorMismatch) as caught:
+                mb.enable()
+            assert not mb.enabled
+        assert emulated.server.error is None
+    assert caught.value.motors == ("joint3",)
+    message = str(caught.value)
+    assert message.startswith("enable refused: joint3 (DM4340, id 0x03): ")
+    assert "register TMAX (23) reads 10, the configured DM4340 needs 28" in message
+    assert "register VMAX (22) reads 30, the configured DM4340 needs 10" in message
+    assert "joint4" not in message
+    assert emu.frame_counts["enable"] == 0 and emu.frame_counts["mit"] == 0  # nothing was enabled
+    assert all_disabled(emu)
+
+
+def test_enable_refuses_a_motor_in_another_control_mode(emulated):
+    emu = emulated.emulator
+    with emu.lock:
+        emu.motor("joint6").registers[Register.CTRL_MODE] = 3  # velocity mode
+    with MotorBus(emulated.bus_config, ARM) as mb:
+        with pytest.raises(MotorMismatch) as caught:
+            mb.enable()
+    assert caught.value.motors == ("joint6",)
+    assert "joint6 (DM4310, id 0x06): register CTRL_MODE (10) reads VEL (3), the configured DM4310 needs MIT (1)" \
+        in str(caught.value)
+    assert emu.frame_counts["enable"] == 0
+    assert all_disabled(emu)
+
+
+def test_enable_reads_every_motors_mode_and_ranges_before_enabling(emulated):
+    with MotorBus(emulated.bus_config, ARM) as mb:
+        mb.enable()
+        assert mb.enabled
+    counts = emulated.emulator.frame_counts
+    assert counts["read"] == 4 * 8  # CTRL_MODE, PMAX, VMAX, TMAX of each motor
+
+
+class ClockedArmPort:
+    """The emulated arm as a frame port on a fake clock: a motor's answer falls due its injected
+    `reply_delay_s` after the frame, and waiting in recv moves the clock on (no real time
+    passes, so nothing here depends on how loaded the machine is)."""
+
+    def __init__(self, emulator: ArmEmulator):
+        self.emulator = emulator
+        self.now = 0.0
+        self.pending: list = []  # (due, order, Frame)
+
+    def send(self, frame, timeout=None, fd=None):
+        delay, replies = self.emulator.handle_delayed(frame)
+        self.pending += [(self.now + delay, len(self.pending) + self.now, r) for r in replies]
+        self.pending.sort(key=lambda item: item[:2])
+
+    def recv(self, timeout_s):
+        if self.pending and self.pending[0][0] <= self.now + timeout_s:
+            self.now = max(self.now, self.pending[0][0])
+            return self.pending.pop(0)[2]
+        self.now += timeout_s
+        return None
+
+    def shutdown(self):
+        pass
+
+
+def clocked_bus(monkeypatch, arm: ArmConfig):
+    import hw_core.can.bus as bus_module
+
+    port = ClockedArmPort(ArmEmulator(RigidJointsPlant()))
+    monkeypatch.setattr(bus_module, "mono_s", lambda: port.now)
+    return port, MotorBus(BusConfig(interface="virtual", channel="clocked"), arm, bus=port)
+
+
+LATE_ARM = ArmConfig(feedback_deadline_s=0.005, silence_limit_s=0.05, late_window=20, late_limit=10)
+LOOP_REST_S = 0.002  # what the CAN loop spends between exchanges (its period's remainder)
+
+
+def test_a_motor_that_always_answers_late_is_counted_late_and_faults_at_the_limit(monkeypatch):
+    port, mb = clocked_bus(monkeypatch, LATE_ARM)
+    with mb:
+        mb.enable()  # enable waits reply_timeout_s (50 ms): a 6 ms answer is in time there
+        port.emulator.motor("joint3").reply_delay_s = 0.006  # past the 5 ms feedback deadline
+        sent = 0
+        with pytest.raises(MotorFault) as caught:
+            for _ in range(100):
+                sent += 1
+                mb.send_torques([0.0] * 8)
+                port.now += LOOP_REST_S
+        joint3 = mb.motors[2]
+        assert sent == LATE_ARM.late_limit  # every command missed its deadline: fault at the limit
+        assert joint3.late_feedbacks == LATE_ARM.late_limit - 1  # each answer arrived, late
+        assert all(m.late_feedbacks == 0 for m in mb.motors if m is not joint3)
+    assert not isinstance(caught.value, MotorsNotAnswering)  # it answers: not a silence
+    assert caught.value.motors == ("joint3",)
+    assert ("joint3 (DM4340, id 0x03): answers late: missed the 5 ms feedback deadline on 10 of its "
+            "last 20 commands (limit 10") in str(caught.value)
+    assert all_disabled(port.emulator)
+
+
+def test_a_motor_late_now_and_then_is_counted_but_not_a_fault(monkeypatch):
+    port, mb = clocked_bus(monkeypatch, LATE_ARM)
+    with mb:
+        mb.enable()
+        joint3 = port.emulator.motor("joint3")
+        for k in range(200):
+            joint3.reply_delay_s = 0.006 if k % 4 == 0 else 0.0  # one command in four answered late
+            mb.send_torques([0.0] * 8)
+            port.now += LOOP_REST_S
+        assert mb.enabled
+        assert mb.motors[2].late_feedbacks == 50 and mb.motors[2].recent_deadline_misses == 5
+
+
+def test_late_limit_must_fit_its_window():
+    with pytest.raises(ValueError, match="late_limit 30 must be in 1..late_window \\(20\\)"):
+        MotorBus(BusConfig(interface="virtual", channel="unused"), ArmConfig(late_window=20, late_limit=30))
+
+
+def test_the_in_process_arm_holds_a_late_motors_answer_until_it_is_due():
+    from hw_core.can.emulator_server import InProcessArmBus
+    from hw_core.can.protocol import encode_refresh
+
+    emu = ArmEmulator(RigidJointsPlant())
+    emu.motor("joint3").reply_delay_s = 3600.0
+    port = InProcessArmBus(emu)
+    port.send(encode_refresh(3))
+    port.send(encode_refresh(4))
+    assert port.recv(0.0).arbitration_id == 0x14  # joint4 at once, past joint3's pending answer
+    assert port.recv(0.0) is None                 # joint3's is not due for an hour
 
 
 # --- scan ---------------------------------------------------------------------------------------

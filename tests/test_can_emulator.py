@@ -247,6 +247,27 @@ def test_register_defaults_reflect_the_configuration():
     assert read(emu, 50) is None  # a register the emulator does not hold: no answer
 
 
+def test_a_motor_of_another_actual_type_answers_that_types_ranges_and_maps_with_them():
+    emu = ArmEmulator(actual_types={"joint3": "DM4310"})  # configured DM4340, flashed as a DM4310
+    assert (read(emu, P.Register.PMAX), read(emu, P.Register.VMAX), read(emu, P.Register.TMAX)) == (12.5, 30.0, 10.0)
+    assert read(emu, P.Register.TMAX, MOTORS[3]) == 28.0  # the others are what they are configured as
+    enable(emu)
+    # 20 N·m by the DM4340 mapping the host believes in is 10 N·m·(20/28) by the motor's own.
+    only_feedback(emu.handle(P.encode_mit_command(3, "DM4340", P.MitCommand(t=20.0))), mapping="DM4310")
+    emu.advance(0.001)
+    assert emu.motor("joint3").applied_torque == pytest.approx(20.0 * 10.0 / 28.0, abs=2 * torque_step("DM4340"))
+    with pytest.raises(ValueError, match="joint9"):
+        ArmEmulator(actual_types={"joint9": "DM4310"})
+
+
+def test_a_late_motor_says_how_late_it_answers():
+    emu = ArmEmulator()
+    emu.motor("joint3").reply_delay_s = 0.02
+    delay, replies = emu.handle_delayed(P.encode_refresh(3))
+    assert delay == 0.02 and len(replies) == 1
+    assert emu.handle_delayed(P.encode_refresh(4))[0] == 0.0
+
+
 def test_register_write_changes_the_mapping_and_the_clip():
     emu = ArmEmulator()
     assert write(emu, P.Register.TMAX, 20.0)

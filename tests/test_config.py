@@ -106,6 +106,7 @@ def test_resolved_json_round_trips(tmp_path):
     ("[follower]\ncommand_timeout_ms = -1\n", "[follower] command_timeout_ms", "[10, 1000] ms"),
     ("[leader]\nmotor_command_timeout_ms = 0\n", "[leader] motor_command_timeout_ms", "[10, 1000] ms"),
     ("[leader]\nloop_hz = 50\n", "[leader] loop_hz", "[100, 2000] Hz"),
+    ("[leader]\nmotor_late_limit = 0\n", "[leader] motor_late_limit", "[1, 100] of the last 100 commands"),
     ("[leader]\npublish_hz = 0\n", "[leader] publish_hz", "(0, 2000] Hz"),
     ("[leader]\npublish_hz = 800\n", "[leader] publish_hz", "(0, 500] Hz"),
     ("[leader]\nramp_s = -1\n", "[leader] ramp_s", "[0, 5] s"),

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Iterator
 
 from hw_core.can.bus import ArmConfig, BusConfig, MotorBus
+from hw_core.can.motor import openarm_v10_motors
 from hw_core.can.protocol import MotorState
 from hw_core.config import ArmSection, FaultConfig
 from hw_core.robot.plant import (
@@ -27,7 +28,15 @@ def bus_config(arm: ArmSection) -> BusConfig:
 
 def arm_config(arm: ArmSection) -> ArmConfig:
     timeout = arm.motor_command_timeout_ms / 1000.0 if arm.motor_command_timeout_ms > 0 else None
-    return ArmConfig(command_timeout_s=timeout)
+    return ArmConfig(command_timeout_s=timeout, late_limit=arm.motor_late_limit)
+
+
+LATE_REPLY_S = 0.01  # a drilled late motor answers 10 ms after each frame: past the 5 ms deadline
+
+
+def wrong_type_of(motor_type: str) -> str:
+    """Another motor type with other ranges, for the `wrong_type` drill."""
+    return "DM4310" if motor_type != "DM4310" else "DM4340"
 
 
 def operator_hand(arm: ArmSection) -> OperatorHand | None:
@@ -89,6 +98,8 @@ class FaultDrill:
                 motor.silent = True
             elif self.fault.kind == "corrupt":
                 motor.corrupt = True
+            elif self.fault.kind == "late":
+                motor.reply_delay_s = LATE_REPLY_S
 
 
 @contextmanager
@@ -103,8 +114,12 @@ def open_arm(role: str, arm: ArmSection, mount: str) -> Iterator[Arm]:
     from hw_core.can.emulator_server import InProcessArmBus
 
     plant = emulated_plant(role, arm, mount)
+    actual_types = {}
+    if arm.fault.kind == "wrong_type":  # flashed for another type from the start: enable refuses it
+        configured = {m.name: m.motor_type for m in openarm_v10_motors()}
+        actual_types[arm.fault.motor] = wrong_type_of(configured[arm.fault.motor])
     # Motor law at 1 kHz: the plant's own substep, stable for OpenArm's gains.
-    emulator = ArmEmulator(plant, substep_s=0.001)
+    emulator = ArmEmulator(plant, substep_s=0.001, actual_types=actual_types)
     emulated = InProcessArmBus(emulator)
     try:
         with MotorBus(BusConfig(interface="virtual", channel="in-process-arm"), arm_config(arm),

@@ -4,8 +4,9 @@ Layers, each testable on its own:
 - `protocol`: pure frame encode/decode (no I/O, no python-can).
 - `motor`: one motor's configuration, bookkeeping and fault messages (pure).
 - `emulator`: motor emulators and an emulated arm on a physical plant (pure, deterministic).
-- `bus`: `MotorBus`, the only place that talks to a real python-can bus.
-- `emulator_server`: serves an `ArmEmulator` on a python-can bus in a thread.
+- `bus`: `MotorBus`, and `CanPort`: the only module importing python-can.
+- `emulator_server`: serves an `ArmEmulator` on a CAN bus (through `CanPort`) in a thread, or
+  as a frame port in the host's own thread (`InProcessArmBus`).
 
 This package's __init__ imports nothing, so importing the pure layers never pulls in python-can.
 """

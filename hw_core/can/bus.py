@@ -1,12 +1,19 @@
 """MotorBus: the motors of one arm on one python-can bus.
 
-This module and `emulator_server` are the only ones importing python-can. Everything about
-frames is in `protocol`, everything about one motor in `motor`.
+The only module of the project importing python-can: `CanPort` turns a python-can bus into
+`protocol.Frame`s in and out, and everything else (the motor bus itself, the emulator server)
+talks frames through it. Everything about frames is in `protocol`, everything about one motor
+in `motor`.
 
 The bus talks request/response: every command frame (MIT, enable, disable, refresh) is answered
-by one feedback frame, collected until a deadline. A motor that reports an error code, or stays
-silent longer than `ArmConfig.silence_limit_s`, is a fault: every motor is disabled and a
+by one feedback frame, collected until a deadline. A motor that reports an error code, stays
+silent longer than `ArmConfig.silence_limit_s`, or misses its deadline on `late_limit` of its
+last `late_window` commands (it answers, but late) is a fault: every motor is disabled and a
 `MotorFault` (or `MotorsNotAnswering`) names the motors and codes.
+
+Before enabling, `enable()` reads each motor's control mode and PMAX/VMAX/TMAX registers and
+refuses (`MotorMismatch`) a motor that is not in MIT mode or whose ranges are not its
+configured type's: the MIT frames would map to other torques than the ones clamped.
 
 Not thread-safe: one loop owns a MotorBus.
 """
@@ -23,6 +30,7 @@ from hw_core.can.motor import (
     Motor,
     MotorConfig,
     MotorFault,
+    MotorMismatch,
     MotorsNotAnswering,
     fault_message,
     openarm_v10_motors,
@@ -57,11 +65,15 @@ __all__ = [
     "ArmConfig",
     "BusConfig",
     "BusOpenError",
+    "CanIoError",
+    "CanPort",
     "MotorBus",
     "MotorFault",
+    "MotorMismatch",
     "MotorsNotAnswering",
     "ScanResult",
     "open_can_bus",
+    "open_can_port",
 ]
 
 log = logging.getLogger(__name__)
@@ -114,6 +126,57 @@ def open_can_bus(config: BusConfig) -> can.BusABC:
         raise BusOpenError(f"cannot open CAN bus {config.interface}:{config.channel}: {exc}") from exc
 
 
+class CanIoError(RuntimeError):
+    """A frame could not be sent or received (e.g. a full transmit queue)."""
+
+
+class CanPort:
+    """Frames in and out of a python-can bus: the one place that builds or reads can.Message.
+
+    Anything that is not a classic data frame with a standard id (error, remote, extended,
+    CAN-FD frames longer than 8 bytes) is counted in `ignored_frames` and not returned.
+    `last_fd` says whether the newest frame received was CAN-FD, so that an emulator can answer
+    in the format the host uses. Another object with the same `send`/`recv`/`shutdown` (an
+    emulated arm in the same process, `emulator_server.InProcessArmBus`) can stand in for it.
+    """
+
+    def __init__(self, bus: can.BusABC, fd: bool = False):
+        self.bus = bus
+        self.fd = fd
+        self.last_fd = fd
+        self.ignored_frames = 0
+
+    def send(self, frame: Frame, timeout: "float | None" = None, fd: "bool | None" = None) -> None:
+        fd = self.fd if fd is None else fd
+        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False,
+                          is_fd=fd, bitrate_switch=fd)
+        try:
+            self.bus.send(msg, timeout)
+        except can.CanError as exc:
+            raise CanIoError(str(exc)) from exc
+
+    def recv(self, timeout_s: float) -> "Frame | None":
+        try:
+            msg = self.bus.recv(timeout=max(0.0, timeout_s))
+        except can.CanError as exc:  # e.g. an undecodable datagram on udp_multicast
+            raise CanIoError(str(exc)) from exc
+        if msg is None:
+            return None
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or len(msg.data) > 8:
+            self.ignored_frames += 1
+            return None
+        self.last_fd = bool(msg.is_fd)
+        return Frame(msg.arbitration_id, bytes(msg.data))
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+
+def open_can_port(config: BusConfig) -> CanPort:
+    """Open the python-can bus `config` describes as a CanPort; raises BusOpenError."""
+    return CanPort(open_can_bus(config), fd=config.fd)
+
+
 @dataclass(frozen=True)
 class ArmConfig:
     """The motors on the bus and the timing of the conversation with them."""
@@ -123,6 +186,10 @@ class ArmConfig:
     silence_limit_s: float = 0.05  # a motor silent for longer (while enabled) is a fault
     reply_timeout_s: float = 0.05  # wait for an answer to enable/disable/refresh/register frames
     enable_attempts: int = 3  # enable frames sent to a motor before giving up on it
+    # A motor that misses its feedback deadline on `late_limit` of its last `late_window`
+    # commands is a fault, even if every answer comes (late): its state is stale by then.
+    late_window: int = 100
+    late_limit: int = 50
     # If set, written to every motor's TIMEOUT register before enabling: a motor that hears no
     # command for this long drops out of enable by itself (code 0xD), e.g. if the host dies.
     command_timeout_s: "float | None" = None
@@ -185,8 +252,8 @@ class MotorBus:
     """The motors of one arm on one python-can bus.
 
     Use as a context manager: on exit (normal or by exception) every motor is disabled and the
-    bus shut down. `bus` lets a caller hand in an already opened python-can bus (then the caller
-    shuts it down).
+    bus shut down. `bus` lets a caller hand in an already opened python-can bus, or a frame port
+    with CanPort's send/recv/shutdown (then the caller shuts it down).
     """
 
     def __init__(
@@ -194,16 +261,23 @@ class MotorBus:
         bus_config: "BusConfig | None" = None,
         arm: "ArmConfig | None" = None,
         *,
-        bus: "can.BusABC | None" = None,
+        bus: "can.BusABC | CanPort | None" = None,
     ):
         self.bus_config = bus_config or BusConfig()
         self.arm = arm or ArmConfig()
-        self.motors = [Motor(c) for c in self.arm.motors]
+        if not 1 <= self.arm.late_limit <= self.arm.late_window:
+            raise ValueError(f"late_limit {self.arm.late_limit} must be in 1..late_window ({self.arm.late_window})")
+        self.motors = [Motor(c, late_window=self.arm.late_window) for c in self.arm.motors]
         self._index_by_recv_id = {m.config.recv_id: i for i, m in enumerate(self.motors)}
         if len(self._index_by_recv_id) != len(self.motors) or len({c.send_id for c in self.arm.motors}) != len(self.motors):
             raise ValueError("every motor needs its own send id and recv id")
         self._owns_bus = bus is None
-        self._bus = bus if bus is not None else open_can_bus(self.bus_config)
+        if bus is None:
+            self._port = open_can_port(self.bus_config)
+        elif isinstance(bus, can.BusABC):
+            self._port = CanPort(bus, fd=self.bus_config.fd)
+        else:
+            self._port = bus  # a frame port already
         self.enabled = False
         self.foreign_frames = 0  # frames on ids that are none of our motors' recv ids
         self.send_errors = 0
@@ -223,39 +297,25 @@ class MotorBus:
                 self.disable()
         finally:
             if self._owns_bus:
-                self._bus.shutdown()
+                self._port.shutdown()
 
     # --- frames in and out ------------------------------------------------------------------
     def _send(self, frame: Frame) -> bool:
-        fd = self.bus_config.fd
-        msg = can.Message(
-            arbitration_id=frame.arbitration_id,
-            data=frame.data,
-            is_extended_id=False,
-            is_fd=fd,
-            bitrate_switch=fd,
-        )
         try:
-            self._bus.send(msg)
+            self._port.send(frame)
             return True
-        except can.CanError as exc:  # e.g. a full transmit queue: the motor just misses a frame
+        except CanIoError as exc:  # e.g. a full transmit queue: the motor just misses a frame
             self.send_errors += 1
             log.warning("CAN send of %s failed: %s", frame, exc)
             return False
 
     def _recv(self, timeout_s: float) -> "Frame | None":
         try:
-            msg = self._bus.recv(timeout=max(0.0, timeout_s))
-        except can.CanError as exc:
+            return self._port.recv(max(0.0, timeout_s))
+        except CanIoError as exc:
             self.recv_errors += 1
             log.warning("CAN receive failed: %s", exc)
             return None
-        if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-            return None
-        if len(msg.data) > 8:
-            self.foreign_frames += 1
-            return None
-        return Frame(msg.arbitration_id, bytes(msg.data))
 
     def _feedback_of(self, frame: Frame) -> "tuple[int, Feedback] | None":
         """(motor index, feedback) if `frame` is a valid feedback frame of one of our motors."""
@@ -330,12 +390,14 @@ class MotorBus:
         for i in frames:
             if i not in answers:
                 self.motors[i].record_missed()
+            self.motors[i].record_deadline(met=i in answers)
         return answers
 
     # --- enable / disable -------------------------------------------------------------------
     def enable(self) -> None:
         """Enable every motor. Raises (after disabling all) if one does not answer or reports an error."""
         self._drain()
+        self._check_motor_registers()
         if self.arm.command_timeout_s is not None:
             self._write_command_timeouts(self.arm.command_timeout_s)
         pending = set(range(len(self.motors)))
@@ -374,6 +436,48 @@ class MotorBus:
     def _describe_ids(self, i: int) -> str:
         c = self.motors[i].config
         return f"{c.name} ({c.motor_type}, id 0x{c.send_id:02X}, feedback id 0x{c.recv_id:02X})"
+
+    def _check_motor_registers(self) -> None:
+        """Refuse to enable motors whose control mode or MIT ranges are not what is configured:
+        a motor with another TMAX maps the same frame to another torque than the one clamped."""
+        problems, indices, silent = [], [], []
+        for i, m in enumerate(self.motors):
+            control_mode = self.read_register(i, Register.CTRL_MODE)
+            if control_mode is None:
+                silent.append(i)  # no answer at all: reported as such below, not as a mismatch
+                continue
+            limits = m.config.limits
+            found = []
+            if control_mode != ControlMode.MIT:
+                found.append(f"register CTRL_MODE ({int(Register.CTRL_MODE)}) reads "
+                             f"{_control_mode_text(control_mode)}, the configured {m.config.motor_type} needs MIT (1)")
+            for register, wanted in ((Register.PMAX, limits.p_max), (Register.VMAX, limits.v_max),
+                                     (Register.TMAX, limits.t_max)):
+                got = self.read_register(i, register)
+                if got is None:
+                    found.append(f"no answer to the {register.name} register read")
+                elif abs(got - wanted) > 1e-3:  # float32 registers: 1e-3 is far below any real difference
+                    found.append(f"register {register.name} ({int(register)}) reads {got:g}, "
+                                 f"the configured {m.config.motor_type} needs {wanted:g}")
+            if found:
+                indices.append(i)
+                problems += [f"{m.config.label}: {text}" for text in found]
+        if silent:
+            self._fault(
+                MotorsNotAnswering,
+                "enable failed: no answer to register reads from "
+                + ", ".join(self._describe_ids(i) for i in silent)
+                + " (check power, wiring, termination, bitrate and ids)",
+                silent,
+            )
+        if problems:
+            self._fault(
+                MotorMismatch,
+                "enable refused: " + "; ".join(problems)
+                + " (set the motor's registers with the Damiao tool, or configure its real type;"
+                " `hapticworld can scan` lists them)",
+                indices,
+            )
 
     def _write_command_timeouts(self, timeout_s: float) -> None:
         units = max(1, round(timeout_s / COMMAND_TIMEOUT_UNIT_S))
@@ -474,6 +578,19 @@ class MotorBus:
                 ),
                 silent,
             )
+        late = [i for i, m in enumerate(self.motors) if m.recent_deadline_misses >= self.arm.late_limit]
+        if late:
+            self._fault(
+                MotorFault,
+                "; ".join(
+                    f"{self.motors[i].config.label}: answers late: missed the "
+                    f"{self.arm.feedback_deadline_s * 1000:g} ms feedback deadline on "
+                    f"{self.motors[i].recent_deadline_misses} of its last {self.arm.late_window} commands "
+                    f"(limit {self.arm.late_limit}; {self.motors[i].late_feedbacks} answers came late)"
+                    for i in late
+                ),
+                late,
+            )
 
     def state_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Newest feedback of every motor: q[n] rad, dq[n] rad/s, tau[n] N·m."""
@@ -558,3 +675,10 @@ class MotorBus:
                 )
             )
         return results
+
+
+def _control_mode_text(value) -> str:
+    try:
+        return f"{ControlMode(int(value)).name} ({int(value)})"
+    except ValueError:
+        return f"{value:g} (no known mode)"

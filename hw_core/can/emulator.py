@@ -3,7 +3,9 @@
 - `MotorEmulator`: one motor. One feedback frame per command frame; disabled until enabled (a
   disabled motor still answers, with state 0, and applies no torque); enable/disable/zero/clear
   error; register read/write/save and refresh on 0x7FF; the command timeout (register 9, units
-  of 50 µs, 0 = off) drops it out of enable with code 0xD; injectable faults.
+  of 50 µs, 0 = off) drops it out of enable with code 0xD; injectable faults (an error code,
+  silence, corrupt frames, late answers). Its PMAX/VMAX/TMAX registers hold its type's ranges, or
+  another type's (`actual_type`: a motor flashed for another type than the one configured).
 - `ArmEmulator`: the motors of one arm on a physical plant (`ArmPlant`), driven deterministically
   by `handle(frame)` and `advance(dt)`. `hw_core.can.emulator_server` serves it on a real
   python-can bus in a thread; this module itself does no I/O.
@@ -16,7 +18,7 @@ any mode other than MIT it ignores MIT commands (it still answers them).
 import math
 import threading
 from collections import Counter
-from typing import Protocol, Sequence
+from typing import Mapping, Protocol, Sequence
 
 import numpy as np
 
@@ -31,6 +33,7 @@ from hw_core.can.protocol import (
     MotorState,
     MotorType,
     Register,
+    motor_type,
     SpecialCommand,
     SystemOp,
     decode_mit_command,
@@ -98,9 +101,10 @@ class MotorEmulator:
     `tick(dt)` advances its command-timeout clock.
     """
 
-    def __init__(self, config: MotorConfig, command_timeout_units: int = 0):
+    def __init__(self, config: MotorConfig, command_timeout_units: int = 0, actual_type: "str | None" = None):
         self.config = config
-        limits = config.limits
+        # The ranges the motor really has (registers 21-23): its configured type's, unless told.
+        limits = motor_type(actual_type) if actual_type is not None else config.limits
         self.registers: dict[int, float | int] = {
             Register.MST_ID: config.recv_id,
             Register.ESC_ID: config.send_id,
@@ -122,6 +126,7 @@ class MotorEmulator:
         self.t_rotor = NOMINAL_T_ROTOR
         self.silent = False  # injected: receives and obeys, answers nothing
         self.corrupt = False  # injected: answers with truncated frames
+        self.reply_delay_s = 0.0  # injected: answers this long after each frame (a late motor)
         self.frame_counts: Counter = Counter()  # kinds of frames handled
 
     # --- ids and ranges as the registers say -------------------------------------------------
@@ -287,13 +292,20 @@ class ArmEmulator:
         *,
         substep_s: float = 0.0005,
         command_timeout_units: int = 0,
+        actual_types: "Mapping[str, str] | None" = None,
     ):
+        """`actual_types`: motor name → the type whose ranges it really has, for motors flashed
+        for another type than the configured one (the host must refuse to enable them)."""
         configs = tuple(motors) if motors is not None else openarm_v10_motors()
+        actual_types = dict(actual_types or {})
+        unknown = set(actual_types) - {c.name for c in configs}
+        if unknown:
+            raise ValueError(f"actual_types names no motor of this arm: {', '.join(sorted(unknown))}")
         self.plant = plant if plant is not None else RigidJointsPlant()
         q, dq = self.plant.state()
         if len(q) != len(configs) or len(dq) != len(configs):
             raise ValueError(f"plant has {len(q)} joints, the arm has {len(configs)} motors")
-        self.motors = [MotorEmulator(c, command_timeout_units) for c in configs]
+        self.motors = [MotorEmulator(c, command_timeout_units, actual_types.get(c.name)) for c in configs]
         self.substep_s = substep_s
         self.time_s = 0.0  # emulated time advanced so far
         self.ignored_frames = 0  # frames addressed to none of our motors
@@ -309,13 +321,18 @@ class ArmEmulator:
         raise KeyError(f"no motor named {key!r}")
 
     def handle(self, frame: Frame) -> list[Frame]:
+        return self.handle_delayed(frame)[1]
+
+    def handle_delayed(self, frame: Frame) -> tuple[float, list[Frame]]:
+        """The replies to `frame` and how long after it the motor sends them (seconds)."""
         with self.lock:
             index = self._addressee(frame)
             if index is None:
                 self.ignored_frames += 1
-                return []
+                return 0.0, []
             q, dq = self.plant.state()
-            return self.motors[index].handle(frame, float(q[index]), float(dq[index]))
+            motor = self.motors[index]
+            return motor.reply_delay_s, motor.handle(frame, float(q[index]), float(dq[index]))
 
     def _addressee(self, frame: Frame) -> "int | None":
         """Index of the motor `frame` is for, by the motors' current ESC_ID registers."""

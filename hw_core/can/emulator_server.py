@@ -1,15 +1,16 @@
-"""Serve an `ArmEmulator` on a python-can bus: answer every frame, step the plant in real time.
+"""Serve an `ArmEmulator` on a CAN bus: answer every frame, step the plant in real time.
 
-- `EmulatorServer(bus, emulator)`: `serve(duration_s)` blocks (the CLI), `start()`/`stop()` run
-  the same loop in a background thread (tests, the no-hardware arm_can).
-- `attach(bus, emulator)`: a started server.
+- `EmulatorServer(port, emulator)`: `serve(duration_s)` blocks (the CLI), `start()`/`stop()` run
+  the same loop in a background thread (tests).
+- `attach(port, emulator)`: a started server.
 - `EmulatedBus`: an emulated OpenArm on a fresh python-can `virtual` channel of this process;
   open a `MotorBus` on its `bus_config` to talk to it.
-- `InProcessArmBus`: an emulated arm wired straight into a python-can bus object, for the
-  arm_can process: answers at once, no thread and no message copies, so a 500 Hz CAN loop
-  of an emulated arm costs about what it costs with a real adapter.
+- `InProcessArmBus`: an emulated arm as a frame port a `MotorBus` talks to directly, for the
+  arm_can process: answers at once (or, for a motor injected as late, after its delay), no
+  thread and no message copies, so a 500 Hz CAN loop of an emulated arm costs about what it
+  costs with a real adapter.
 
-With `bus.py`, the only module importing python-can.
+Frames only: python-can is reached through `bus.CanPort` (bus.py is the one module importing it).
 """
 
 import logging
@@ -19,9 +20,7 @@ import time
 import uuid
 from collections import deque
 
-import can
-
-from hw_core.can.bus import BusConfig, open_can_bus
+from hw_core.can.bus import BusConfig, CanIoError, CanPort, open_can_port
 from hw_core.can.emulator import ArmEmulator
 from hw_core.can.protocol import Frame
 
@@ -29,17 +28,17 @@ log = logging.getLogger(__name__)
 
 
 class EmulatorServer:
-    """Answers the frames arriving on `bus` with `emulator` and advances it at `step_hz`."""
+    """Answers the frames arriving on `port` with `emulator` and advances it at `step_hz`."""
 
     def __init__(
         self,
-        bus: can.BusABC,
+        port: CanPort,
         emulator: ArmEmulator,
         *,
         step_hz: float = 1000.0,
         max_step_s: float = 0.01,
     ):
-        self.bus = bus
+        self.port = port
         self.emulator = emulator
         self.step_period_s = 1.0 / step_hz
         # A starved thread advances at most this much per step: emulated time then runs slow
@@ -68,34 +67,25 @@ class EmulatorServer:
                 next_step += self.step_period_s
                 if next_step <= now:  # fell behind: do not try to catch up in a burst
                     next_step = now + self.step_period_s
-            msg = self._recv(min(next_step, end) - time.monotonic())
-            if msg is not None:
-                self._answer(msg)
+            frame = self._recv(min(next_step, end) - time.monotonic())
+            if frame is not None:
+                self._answer(frame)
 
-    def _recv(self, timeout_s: float) -> "can.Message | None":
+    def _recv(self, timeout_s: float) -> "Frame | None":
         try:
-            return self.bus.recv(timeout=max(0.0, timeout_s))
-        except can.CanError as exc:  # e.g. an undecodable datagram on udp_multicast
+            return self.port.recv(max(0.0, timeout_s))
+        except CanIoError as exc:  # e.g. an undecodable datagram on udp_multicast
             self.recv_errors += 1
             log.warning("emulator receive failed: %s", exc)
             return None
 
-    def _answer(self, msg: can.Message) -> None:
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or len(msg.data) > 8:
-            return
+    def _answer(self, frame: Frame) -> None:
         self.frames_received += 1
-        for reply in self.emulator.handle(Frame(msg.arbitration_id, bytes(msg.data))):
-            out = can.Message(
-                arbitration_id=reply.arbitration_id,
-                data=reply.data,
-                is_extended_id=False,
-                is_fd=msg.is_fd,  # answer in the format the host uses
-                bitrate_switch=msg.bitrate_switch,
-            )
+        for reply in self.emulator.handle(frame):
             try:
-                self.bus.send(out)
+                self.port.send(reply, fd=self.port.last_fd)  # answer in the format the host uses
                 self.replies_sent += 1
-            except can.CanError as exc:
+            except CanIoError as exc:
                 self.send_errors += 1
                 log.warning("emulator send failed: %s", exc)
 
@@ -135,9 +125,9 @@ class EmulatorServer:
         self.stop()
 
 
-def attach(bus: can.BusABC, emulator: "ArmEmulator | None" = None, **kwargs) -> EmulatorServer:
-    """Start serving `emulator` (default: an emulated OpenArm v10) on `bus` in a thread."""
-    return EmulatorServer(bus, emulator if emulator is not None else ArmEmulator(), **kwargs).start()
+def attach(port: CanPort, emulator: "ArmEmulator | None" = None, **kwargs) -> EmulatorServer:
+    """Start serving `emulator` (default: an emulated OpenArm v10) on `port` in a thread."""
+    return EmulatorServer(port, emulator if emulator is not None else ArmEmulator(), **kwargs).start()
 
 
 class EmulatedBus:
@@ -154,11 +144,11 @@ class EmulatedBus:
         self.bus_config = BusConfig(interface="virtual", channel=self.channel)
         self.step_hz = step_hz
         self.server: "EmulatorServer | None" = None
-        self._bus: "can.BusABC | None" = None
+        self._port: "CanPort | None" = None
 
     def __enter__(self) -> "EmulatedBus":
-        self._bus = open_can_bus(self.bus_config)
-        self.server = attach(self._bus, self.emulator, step_hz=self.step_hz)
+        self._port = open_can_port(self.bus_config)
+        self.server = attach(self._port, self.emulator, step_hz=self.step_hz)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -166,8 +156,8 @@ class EmulatedBus:
             if self.server is not None:
                 self.server.stop()
         finally:
-            if self._bus is not None:
-                self._bus.shutdown()
+            if self._port is not None:
+                self._port.shutdown()
 
 
 def run_emulated_arm(
@@ -184,8 +174,8 @@ def run_emulated_arm(
 
     In the main thread the signals only ask the loop to stop (it looks at every step, ≤ 1 ms):
     an exception raised inside the bus library's receive could leave the bus half shut."""
-    bus = open_can_bus(bus_config)
-    server = EmulatorServer(bus, emulator if emulator is not None else ArmEmulator(), step_hz=step_hz)
+    port = open_can_port(bus_config)
+    server = EmulatorServer(port, emulator if emulator is not None else ArmEmulator(), step_hz=step_hz)
     previous = {}
     if threading.current_thread() is threading.main_thread():
         previous = {sig: signal.signal(sig, lambda *_: server.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -198,48 +188,53 @@ def run_emulated_arm(
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        bus.shutdown()
+        port.shutdown()
     return server
 
 
-class InProcessArmBus(can.BusABC):
-    """A python-can bus whose other end is an `ArmEmulator`, in the sending thread.
+class InProcessArmBus:
+    """A frame port (CanPort's send/recv/shutdown) whose other end is an `ArmEmulator`, in the
+    sending thread.
 
-    Every frame sent is answered at once (as real motors answer within ~0.1 ms), and before
-    it is handled the plant advances by the real time since the previous frame (the motors
-    hold their newest command in between). After a long pause (a stopped process) the arm
-    advances at most `max_gap_s`, enough for the motors' command timeout to fire.
+    Every frame sent is answered at once (as real motors answer within ~0.1 ms), or after the
+    motor's injected `reply_delay_s` (a late motor), and before it is handled the plant advances
+    by the real time since the previous frame (the motors hold their newest command in
+    between). After a long pause (a stopped process) the arm advances at most `max_gap_s`,
+    enough for the motors' command timeout to fire.
     """
 
-    def __init__(self, emulator: ArmEmulator, max_gap_s: float = 0.25, min_step_s: float = 0.001,
-                 **kwargs):
-        super().__init__(channel="in-process-arm", **kwargs)
+    def __init__(self, emulator: ArmEmulator, max_gap_s: float = 0.25, min_step_s: float = 0.001):
         self.channel_info = "in-process emulated arm"
         self.emulator = emulator
         self.max_gap_s = max_gap_s
         self.min_step_s = min_step_s  # the 8 frames of one cycle share one plant step
-        self._replies: deque = deque()
+        self._replies: deque = deque()  # (due time, Frame), in the order they were made
         self._last = time.monotonic()
 
-    def send(self, msg: can.Message, timeout: "float | None" = None) -> None:
+    def send(self, frame: Frame, timeout: "float | None" = None, fd: "bool | None" = None) -> None:
         now = time.monotonic()
         gap = now - self._last
         if gap >= self.min_step_s:
             self._last = now
             self.emulator.advance(min(gap, self.max_gap_s))
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or len(msg.data) > 8:
-            return
-        for reply in self.emulator.handle(Frame(msg.arbitration_id, bytes(msg.data))):
-            self._replies.append(can.Message(arbitration_id=reply.arbitration_id, data=reply.data,
-                                             is_extended_id=False, timestamp=now))
+        delay_s, replies = self.emulator.handle_delayed(frame)
+        self._replies.extend((now + delay_s, reply) for reply in replies)
 
-    def _recv_internal(self, timeout: "float | None"):
-        if self._replies:
-            return self._replies.popleft(), False
-        if timeout:  # nothing will arrive unless we send: a silent motor, so wait it out
-            time.sleep(min(timeout, 0.05))
-        return None, False
+    def recv(self, timeout_s: float) -> "Frame | None":
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        while True:
+            now = time.monotonic()
+            if self._replies and self._replies[0][0] <= now:  # the usual case: answered at once
+                return self._replies.popleft()[1]
+            due = next((item for item in self._replies if item[0] <= now), None)
+            if due is not None:  # a punctual motor's answer behind a late one's
+                self._replies.remove(due)
+                return due[1]
+            if now >= deadline:
+                return None
+            # Nothing will arrive unless we send, or a late reply falls due: wait for that.
+            next_due = min((item[0] for item in self._replies), default=deadline)
+            time.sleep(max(0.0, min(next_due, deadline, now + 0.05) - now))
 
     def shutdown(self) -> None:
         self._replies.clear()
-        super().shutdown()

@@ -3,6 +3,7 @@
 Pure bookkeeping: no I/O. Times are monotonic seconds passed in by the caller.
 """
 
+from collections import deque
 from dataclasses import dataclass, field
 
 from hw_core.can.protocol import (
@@ -79,6 +80,10 @@ class MotorsNotAnswering(MotorFault):
     """One or more motors did not answer (at enable, or for longer than the silence limit)."""
 
 
+class MotorMismatch(MotorFault):
+    """At enable, a motor's registers (control mode, PMAX/VMAX/TMAX) are not its configured type's."""
+
+
 @dataclass
 class Motor:
     """What the host knows of one motor: the newest feedback and the traffic counts."""
@@ -100,6 +105,12 @@ class Motor:
     consecutive_missed: int = 0
     bad_frames: int = 0  # frames on our recv id that did not decode
     silent_since: "float | None" = field(default=None)  # start of the silence clock
+    late_window: int = 100  # how many of the newest commands `recent_deadline_misses` looks at
+    recent_deadline_misses: int = 0  # of the newest `late_window` commands, those not answered in time
+    _deadlines: deque = field(default_factory=deque, repr=False)  # True: that command's deadline was missed
+
+    def __post_init__(self):
+        self._deadlines = deque(maxlen=self.late_window)
 
     @property
     def name(self) -> str:
@@ -126,10 +137,21 @@ class Motor:
         self.missed_feedbacks += 1
         self.consecutive_missed += 1
 
+    def record_deadline(self, met: bool) -> None:
+        """Whether the newest command was answered within its deadline. A motor that always
+        answers late never looks silent (its answers restart the silence clock), so lateness
+        is counted over its newest commands instead."""
+        if len(self._deadlines) == self._deadlines.maxlen:
+            self.recent_deadline_misses -= self._deadlines[0]  # about to drop out of the window
+        self._deadlines.append(not met)
+        self.recent_deadline_misses += not met
+
     def restart_silence_clock(self, now: float) -> None:
-        """Silence counts from now (after enable: earlier silence is not this run's)."""
+        """Silence and lateness count from now (after enable: earlier ones are not this run's)."""
         self.silent_since = now
         self.consecutive_missed = 0
+        self._deadlines.clear()
+        self.recent_deadline_misses = 0
 
     def silent_for(self, now: float) -> float:
         """Seconds since the last feedback (or since the first command, if none came yet),
