@@ -146,3 +146,42 @@ def test_physics_predictor_steps_the_scene():
         assert not predictor.success() and out.tau.shape == (8,)
     finally:
         predictor.close()
+
+
+def test_sim_play_microwave_writes_episodes_the_reader_and_data_stats_read(tmp_path, capsys):
+    out = tmp_path / "play"
+    assert main(["sim", "play", "--task", "microwave", "--episodes", "1", "--seed", "3", "--out", str(out),
+                 "--duration", "3"]) == 0
+    assert "wrote 1 microwave episodes" in capsys.readouterr().out
+    ep = read_episode(out / "microwave_s3_e0000.mcap")
+    assert ep.complete and ep.metadata["task"] == "microwave"
+    assert {t: info.schema_name for t, info in ep.topics().items()} == TOPICS
+    assert all(info.count == 30 for info in ep.topics().values())
+    objects = [b for _, b in ep.messages("/sim/object_state")]
+    assert objects[0]["task"] == "microwave" and objects[0]["names"] == ["microwave", "door"]
+    assert len(objects[0]["poses"]) == 14
+    assert {"door_angle_deg", "handle_held"} <= set(objects[0]["value_names"])
+    gripper = [b["q"][7] for _, b in ep.messages("/follower/cmd")]
+    assert max(gripper) - min(gripper) > 0.3  # seed 3 opens on its way to the handle
+
+    assert main(["data", "stats", str(out), "--plots", str(tmp_path / "plots"), "--json"]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["tasks"] == {"microwave": 1} and stats["steps"] == 30
+
+
+def test_physics_predictor_and_shipped_config_for_the_microwave():
+    from hw_core.config import load_task
+    from hw_core.predictors.physics import PhysicsPredictor
+
+    cfg = load_task("microwave_physics")
+    assert cfg.inference.predictor == "physics" and cfg.inference.physics.task == "microwave"
+    predictor = PhysicsPredictor("microwave", seed=cfg.inference.physics.seed, image_size=64)
+    try:
+        assert predictor.model_id == "physics:microwave:seed0"
+        assert np.allclose(predictor.start_q, cfg.leader.hand.home, atol=2e-4)  # the leader starts where the arm does
+        first = predictor.step(predictor.start_q)
+        assert decode_image(first.frame).shape == (64, 64, 3)
+        assert first.tau.shape == (8,) and np.all(np.isfinite(first.tau))
+        assert not predictor.success()
+    finally:
+        predictor.close()
