@@ -28,8 +28,16 @@ SIM_TASKS = ("wipe", "box_pivot", "kettlebell", "microwave")
 FAULT_KINDS = ("none", "over_temperature", "over_current", "silence", "corrupt", "late", "wrong_type")
 
 
+MIN_VIEWER_TOKEN_CHARS = 16
+
+
 class ConfigError(ValueError):
     pass
+
+
+def is_loopback(host: str) -> bool:
+    """Whether binding `host` keeps a server on this machine ("" and 0.0.0.0 are every interface)."""
+    return host in ("localhost", "::1") or host.startswith("127.")
 
 
 # ----------------------------------------------------------------------------- sections
@@ -167,6 +175,9 @@ class ViewerConfig:
 
     host: str = "127.0.0.1"                # bind address; anything else is a LAN exposure
     port: int = 8765
+    # Required off loopback: every command must carry it (a LAN host must not release an
+    # e-stop or switch feedback on). At least 16 characters, e.g. from `openssl rand -hex 16`.
+    token: str = ""
     foxglove: bool = False
     foxglove_port: int = 8766
 
@@ -345,6 +356,14 @@ class TaskConfig:
             bad("[robot] mount", "must be body or table")
         if not 0 <= self.inference.learned.threads <= 64:
             bad("[inference.learned] threads", "must be 0 (automatic) or 1…64")
+        v = self.viewer
+        if v.token and len(v.token) < MIN_VIEWER_TOKEN_CHARS:
+            bad("[viewer] token", f"{len(v.token)} characters; at least {MIN_VIEWER_TOKEN_CHARS} "
+                                  f"(e.g. `openssl rand -hex 16`)")
+        if not is_loopback(v.host) and not v.token:
+            bad("[viewer] host", f"{v.host!r} is not a loopback address: the operator view's commands "
+                                 f"(release e-stop, feedback on) would be open to the network; set "
+                                 f"[viewer] token (at least {MIN_VIEWER_TOKEN_CHARS} characters) or bind 127.0.0.1")
         check_ranges(self, bad)  # every numeric safety key within its allowed range
 
     @property

@@ -55,7 +55,7 @@ def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
             child.start()
         status_line.note(f"run {cfg.task.name}: {', '.join(names)}; logs in {run_dir / 'logs'}")
         if "viewer" in names:
-            status_line.note(f"operator view: {viewer_url(cfg.viewer.host, cfg.viewer.port)} "
+            status_line.note(f"operator view: {viewer_url(cfg.viewer.host, cfg.viewer.port, cfg.viewer.token)} "
                              f"(open it in a browser)")
 
         step, next_tick = 0, start

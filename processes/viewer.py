@@ -33,7 +33,7 @@ def main(argv=None) -> int:
         live.publish("episode", episode.view())
         outbox: queue.Queue = queue.Queue(maxsize=64)
         try:
-            server = ViewerServer(v.host, v.port, live, outbox)
+            server = ViewerServer(v.host, v.port, live, outbox, token=v.token)
         except OSError as exc:
             rt.set_health("error", f"operator view: cannot listen on {v.host}:{v.port} "
                                    f"({exc.strerror or exc}); set [viewer] port")

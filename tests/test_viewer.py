@@ -90,6 +90,52 @@ def test_the_server_validates_requests(server):
     assert server.outbox.get_nowait().action == "estop"
 
 
+TOKEN = "0123456789abcdef0123"
+
+
+def test_a_non_loopback_bind_without_a_token_is_refused(tmp_path):
+    from hw_core.config import ConfigError, load_task
+
+    with pytest.raises(ValueError, match=r"'0.0.0.0'.*needs a token \(\[viewer\] token\)"):
+        ViewerServer("0.0.0.0", 0, LiveChannels(), queue.Queue())
+    path = tmp_path / "t.toml"
+    path.write_text('[viewer]\nhost = "0.0.0.0"\n')
+    with pytest.raises(ConfigError) as info:
+        load_task(str(path))
+    message = str(info.value)
+    assert message.startswith(f"{path}: [viewer] host: '0.0.0.0' is not a loopback address")
+    assert "set [viewer] token" in message and "\n" not in message
+    path.write_text('[viewer]\nhost = "0.0.0.0"\ntoken = "short"\n')
+    with pytest.raises(ConfigError, match=r"\[viewer\] token: 5 characters; at least 16"):
+        load_task(str(path))
+    path.write_text(f'[viewer]\nhost = "0.0.0.0"\ntoken = "{TOKEN}"\n')
+    assert load_task(str(path)).viewer.token == TOKEN
+
+
+def test_off_loopback_every_command_needs_the_token():
+    srv = ViewerServer("0.0.0.0", 0, LiveChannels(), queue.Queue(), token=TOKEN)
+    srv.start()
+    try:
+        assert srv.url.endswith(f":{srv.port}/#token={TOKEN}")
+        for headers in ({}, {"Authorization": "Bearer wrong-token-wrong-token"}, {"Authorization": TOKEN},
+                        {"Authorization": f"Basic {TOKEN}"}):
+            for command in ("release_estop", "feedback_on", "start"):
+                status, reply = post(srv.port, {"command": command}, headers=headers)
+                assert status == 401 and "needs its token ([viewer] token)" in reply["error"], headers
+        assert srv.outbox.empty()
+        status, reply = post(srv.port, {"command": "release_estop"}, headers={"Authorization": f"Bearer {TOKEN}"})
+        assert (status, reply) == (200, {"ok": True, "sent": "release_estop"})
+        assert srv.outbox.get_nowait().action == "release_estop"
+    finally:
+        srv.close()
+
+
+def test_the_page_sends_its_token_with_every_command():
+    script = (Path(__file__).resolve().parents[1] / "hw_core/viewer/static/app.js").read_text()
+    assert 'get("token")' in script and "Authorization = `Bearer ${token}`" in script
+    assert "headers: commandHeaders()" in script
+
+
 def test_a_new_stream_starts_with_every_channel(server):
     server.live.publish("status", {"mode": "RUN"})
     server.live.publish("config", {"joints": ["joint1"]})

@@ -10,11 +10,15 @@
 Every page gets its own stream, so a reload or a second tab simply opens another one.
 Requests from other web sites are refused: a command must be a same-origin JSON POST, and on
 a loopback address the Host header must be a loopback name, so that a page elsewhere (or a
-DNS-rebound name) cannot switch feedback on or release an e-stop.
+DNS-rebound name) cannot switch feedback on or release an e-stop. Bound to anything but
+loopback, the server needs a token (`[viewer] token`), and every command must carry it
+(`Authorization: Bearer <token>`); the page takes it from its address (`…/#token=<token>`,
+the fragment never leaves the browser) or asks for it.
 """
 
 from __future__ import annotations
 
+import hmac
 import json
 import logging
 import queue
@@ -22,7 +26,7 @@ import threading
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from urllib.parse import urlsplit
+from urllib.parse import quote, urlsplit
 
 from hw_core.viewer.commands import MAX_BODY_BYTES, CommandError, describe, parse_command
 from hw_core.viewer.live import LiveChannels
@@ -40,32 +44,49 @@ RECONNECT_MS = 1000   # how soon a page's EventSource reconnects after losing th
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 
-def viewer_url(host: str, port: int) -> str:
-    """The page's address for `[viewer] host` and `port` (the supervisor prints it)."""
+def viewer_url(host: str, port: int, token: str = "") -> str:
+    """The page's address for `[viewer] host`, `port` and `token` (the supervisor prints it)."""
     shown = "127.0.0.1" if host in ("0.0.0.0", "") else host  # all interfaces: this machine's
     if ":" in shown:
         shown = f"[{shown}]"
-    return f"http://{shown}:{port}/"
+    fragment = f"#token={quote(token, safe='')}" if token else ""
+    return f"http://{shown}:{port}/{fragment}"
+
+
+def is_loopback(host: str) -> bool:
+    return host in LOOPBACK_HOSTS or host.startswith("127.")
 
 
 class ViewerServer:
     """Serves the page and its streams on `host:port` (port 0: any free port); commands
-    from the page go into `outbox`. Raises OSError when the address cannot be bound."""
+    from the page go into `outbox`. Raises OSError when the address cannot be bound, and
+    ValueError for a non-loopback `host` without a `token`."""
 
-    def __init__(self, host: str, port: int, live: LiveChannels, outbox: queue.Queue):
+    def __init__(self, host: str, port: int, live: LiveChannels, outbox: queue.Queue, token: str = ""):
+        if not is_loopback(host) and not token:
+            raise ValueError(f"operator view on {host!r}: a non-loopback address needs a token "
+                             f"([viewer] token), or bind 127.0.0.1")
         self.live = live
         self.outbox = outbox
+        self.token = token
         self.httpd = ThreadingHTTPServer((host, port), _Handler)
         self.httpd.daemon_threads = True  # open streams never hold up the process's exit
         self.httpd.viewer = self
         self.host = host
         self.port = self.httpd.server_address[1]
-        self.loopback_only = host in LOOPBACK_HOSTS or host.startswith("127.")
+        self.loopback_only = is_loopback(host)
         self._thread: threading.Thread | None = None
 
     @property
     def url(self) -> str:
-        return viewer_url(self.host, self.port)
+        return viewer_url(self.host, self.port, self.token)
+
+    def token_ok(self, authorization: str) -> bool:
+        """Whether a request's Authorization header carries the token (always, without one)."""
+        if not self.token:
+            return True
+        scheme, _, given = authorization.partition(" ")
+        return scheme.lower() == "bearer" and hmac.compare_digest(given.strip().encode(), self.token.encode())
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self.httpd.serve_forever, name="viewer-http",
@@ -156,6 +177,10 @@ class _Handler(BaseHTTPRequestHandler):
         path = urlsplit(self.path).path
         if path != "/api/command":
             return self._error(HTTPStatus.NOT_FOUND, f"no endpoint {path}; commands go to /api/command")
+        if not self.viewer.token_ok(self.headers.get("Authorization", "")):
+            return self._error(HTTPStatus.UNAUTHORIZED,
+                               "command refused: this operator view needs its token ([viewer] token); "
+                               "open the address the supervisor prints (…/#token=…)")
         origin = self.headers.get("Origin")
         if origin and urlsplit(origin).netloc != self.headers.get("Host", ""):
             return self._error(HTTPStatus.FORBIDDEN, f"cross-origin command from {origin} refused")

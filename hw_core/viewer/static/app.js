@@ -146,13 +146,32 @@ function connect() {
 }
 
 // ---- controls: buttons and their shortcuts (data-keys in index.html)
-async function send(command) {
+// A viewer bound off loopback wants its token ([viewer] token) on every command: from the
+// address the supervisor prints (#token=…, never sent to the server), or asked for once.
+const tokenFromAddress = new URLSearchParams(location.hash.slice(1)).get("token");
+if (tokenFromAddress) sessionStorage.setItem("viewer-token", tokenFromAddress);
+
+function commandHeaders() {
+  const headers = { "Content-Type": "application/json" };
+  const token = sessionStorage.getItem("viewer-token");
+  if (token) headers.Authorization = `Bearer ${token}`;
+  return headers;
+}
+
+async function send(command, retried = false) {
   const out = $("last-command");
   try {
     const reply = await fetch("/api/command", {
-      method: "POST", headers: { "Content-Type": "application/json" },
+      method: "POST", headers: commandHeaders(),
       body: JSON.stringify({ command }),
     });
+    if (reply.status === 401 && !retried) {
+      const token = window.prompt("This operator view needs its token ([viewer] token):");
+      if (token) {
+        sessionStorage.setItem("viewer-token", token);
+        return send(command, true);
+      }
+    }
     const body = await reply.json();
     out.className = body.ok ? "" : "error";
     out.textContent = body.ok ? `sent: ${body.sent}` : `refused: ${body.error}`;
