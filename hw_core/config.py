@@ -18,7 +18,7 @@ from pathlib import Path
 
 from hw_core.config_ranges import check_ranges
 from hw_core.paths import REPO_ROOT, TASKS
-from hw_core.transport import TlsConfig, TransportConfig
+from hw_core.transport_config import TlsConfig, TransportConfig  # plain data: no zenoh here
 from schemas import JOINT_NAMES, N_JOINTS
 
 PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics", "viewer", "sim_follower")

@@ -1,9 +1,10 @@
 """Zenoh transport: the only module of the project that touches zenoh.
 
-- `TransportConfig`: how a process joins the rig. The default binds 127.0.0.1 only, with
-  multicast scouting off; every process listens on an ephemeral loopback port and connects
-  to the rig's hub endpoint (held by the supervisor), and gossip lets peers link directly.
-  A LAN setup names its endpoints (and TLS, see `TlsConfig`) in its config file.
+- `zenoh_config(TransportConfig)`: how a process joins the rig (the config itself is plain
+  data in hw_core/transport_config.py, re-exported here). The default binds 127.0.0.1 only,
+  with multicast scouting off; every process listens on an ephemeral loopback port and
+  connects to the rig's hub endpoint (held by the supervisor), and gossip lets peers link
+  directly. A LAN setup names its endpoints (and TLS) in its config file.
 - `Transport`: one zenoh session per process, with typed publishers/subscribers over
   `schemas/`. Malformed payloads are dropped, counted per topic and logged once per
   interval, never raised into the caller.
@@ -14,7 +15,6 @@ from __future__ import annotations
 import json
 import logging
 import threading
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
@@ -22,72 +22,51 @@ import zenoh
 
 from hw_core.clock import mono_s, stamp_ns
 from hw_core.topics import ALIVE_PREFIX, QoS, Topic, topic_for
+from hw_core.transport_config import DEFAULT_HUB, TlsConfig, TransportConfig  # noqa: F401 (re-exported)
 from schemas import Header, Message, SchemaError
 
 log = logging.getLogger("hw.transport")
 
-DEFAULT_HUB = "tcp/127.0.0.1:7447"
 DROP_LOG_INTERVAL_S = 5.0
 FIFO_CAPACITY = 4096  # lossless subscribers: ~40 s of a 100 Hz topic before backpressure
 
 
-@dataclass
-class TlsConfig:
-    """Mutual-TLS material for LAN endpoints (`tls/host:port`)."""
+def zenoh_config(config: TransportConfig, is_hub: bool = False) -> zenoh.Config:
+    """The zenoh session config of a process joining the rig `config` describes."""
+    cfg = zenoh.Config()
+    # The hub is a router: it routes between the rig's processes and LAN hosts, and is
+    # where the access-control policy is enforced.
+    cfg.insert_json5("mode", json.dumps("router" if is_hub else config.mode))
+    cfg.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
+    listen = [] if config.mode == "client" and not is_hub else list(config.listen)
+    connect = list(config.connect)
+    if is_hub:
+        listen = [config.hub] + [e for e in listen if not e.endswith(":0")] + list(config.lan_listen)
+        if config.lan_listen:
+            from hw_core.lan.acl import rig_access_control
 
-    root_ca_certificate: str
-    certificate: str
-    private_key: str
-
-
-@dataclass
-class TransportConfig:
-    rig: str = "local"
-    hub: str = DEFAULT_HUB                # the endpoint every process connects to ("" = none)
-    mode: str = "peer"                    # peer on the rig; client on another LAN machine
-    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
-    connect: list[str] = field(default_factory=list)  # e.g. the rig's tls/<ip>:7448 (LAN host)
-    lan_listen: list[str] = field(default_factory=list)  # the hub's TLS endpoints for LAN hosts
-    inference_hosts: list[str] = field(default_factory=list)  # certificate names allowed to predict
-    multicast_scouting: bool = False
-    lease_ms: int = 2000                  # link lease: a silent peer is dropped after this
-    tls: TlsConfig | None = None
-
-    def zenoh_config(self, is_hub: bool = False) -> zenoh.Config:
-        cfg = zenoh.Config()
-        # The hub is a router: it routes between the rig's processes and LAN hosts, and is
-        # where the access-control policy is enforced.
-        cfg.insert_json5("mode", json.dumps("router" if is_hub else self.mode))
-        cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
-        listen = [] if self.mode == "client" and not is_hub else list(self.listen)
-        connect = list(self.connect)
-        if is_hub:
-            listen = [self.hub] + [e for e in listen if not e.endswith(":0")] + list(self.lan_listen)
-            if self.lan_listen:
-                from hw_core.lan.acl import rig_access_control
-
-                cfg.insert_json5("access_control", json.dumps(
-                    rig_access_control(self.rig, self.inference_hosts)))
-        elif self.hub:
-            connect = [self.hub] + connect
-        cfg.insert_json5("listen/endpoints", json.dumps(listen))
-        cfg.insert_json5("connect/endpoints", json.dumps(connect))
-        # On the rig, keep retrying the hub instead of failing when a process starts first;
-        # a LAN client fails at once (a wrong address is reported), then reconnects on its own.
-        cfg.insert_json5("connect/exit_on_failure", json.dumps(self.mode == "client" and not is_hub))
-        cfg.insert_json5("transport/link/tx/lease", str(self.lease_ms))
-        cfg.insert_json5("transport/link/tx/keep_alive", "4")
-        if self.tls is not None:
-            tls = {
-                "root_ca_certificate": self.tls.root_ca_certificate,
-                "listen_private_key": self.tls.private_key,
-                "listen_certificate": self.tls.certificate,
-                "connect_private_key": self.tls.private_key,
-                "connect_certificate": self.tls.certificate,
-                "enable_mtls": True,
-            }
-            cfg.insert_json5("transport/link/tls", json.dumps(tls))
-        return cfg
+            cfg.insert_json5("access_control", json.dumps(
+                rig_access_control(config.rig, config.inference_hosts)))
+    elif config.hub:
+        connect = [config.hub] + connect
+    cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    # On the rig, keep retrying the hub instead of failing when a process starts first;
+    # a LAN client fails at once (a wrong address is reported), then reconnects on its own.
+    cfg.insert_json5("connect/exit_on_failure", json.dumps(config.mode == "client" and not is_hub))
+    cfg.insert_json5("transport/link/tx/lease", str(config.lease_ms))
+    cfg.insert_json5("transport/link/tx/keep_alive", "4")
+    if config.tls is not None:
+        tls = {
+            "root_ca_certificate": config.tls.root_ca_certificate,
+            "listen_private_key": config.tls.private_key,
+            "listen_certificate": config.tls.certificate,
+            "connect_private_key": config.tls.private_key,
+            "connect_certificate": config.tls.certificate,
+            "enable_mtls": True,
+        }
+        cfg.insert_json5("transport/link/tls", json.dumps(tls))
+    return cfg
 
 
 class DropCounter:
@@ -268,7 +247,7 @@ class Transport:
                     raise TransportError(f"[transport.tls] {key}: no such file {path} "
                                          f"(make one with `hapticworld certs`)")
         try:
-            self.session = zenoh.open(config.zenoh_config(is_hub=is_hub))
+            self.session = zenoh.open(zenoh_config(config, is_hub=is_hub))
         except zenoh.ZError as exc:
             if is_hub:
                 where = ", ".join([config.hub] + config.lan_listen)

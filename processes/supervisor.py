@@ -126,5 +126,22 @@ def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
     return 0
 
 
+def main(argv=None) -> int:
+    """`python -m processes.supervisor --config CFG --run-dir DIR [--duration S]`: started as
+    every process is (benchmarks in hw_core/bench do this; hw_core must not import tools/).
+    People run `hapticworld run <task>`."""
+    import argparse
+
+    from hw_core.runtime import process_args
+
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--duration", type=float, default=None, metavar="S")
+    ours, rest = parser.parse_known_args(argv)
+    cfg, args = process_args("supervisor", rest)
+    run_dir = args.run_dir.resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return run(cfg, run_dir, duration_s=ours.duration)
+
+
 if __name__ == "__main__":
-    sys.exit("run the supervisor with `hapticworld run <task>`")
+    sys.exit(main())

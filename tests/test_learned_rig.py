@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from hw_core.data.episode_reader import read_episode
-from hw_core.model.bench import build_benchmark_model
+from hw_core.bench.model import build_benchmark_model
 from hw_core.model.config import tiny
 from hw_core.model.world_model import save_world_model
 from hw_core.robot.model import RobotModel

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from hw_core.model.bench import fill_zero_branches
+from hw_core.bench.model import fill_zero_branches
 from hw_core.model.world_model import WorldModel, save_world_model
 from hw_core.predictors.base import PredictorError
 from hw_core.predictors.learned import LearnedPredictor
@@ -85,7 +85,7 @@ def test_benchmark_times_the_predictor_path_with_and_without_head(kept_context):
     leaves the head as it was."""
     import dataclasses
 
-    from hw_core.model.bench import build_benchmark_model, step_latency
+    from hw_core.bench.model import build_benchmark_model, step_latency
 
     cfg = micro_config()
     if kept_context:
@@ -104,7 +104,7 @@ def test_head_switched_off_is_the_vision_only_variant():
     a vision-only model of the same weights, and gets its head back afterwards."""
     import dataclasses
 
-    from hw_core.model.bench import build_benchmark_model, torque_head_switched_off
+    from hw_core.bench.model import build_benchmark_model, torque_head_switched_off
 
     cfg = micro_config()
     model = build_benchmark_model(cfg)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from hw_core.model.bench import fill_zero_branches
+from hw_core.bench.model import fill_zero_branches
 from hw_core.model.config import ModelConfigError, ModelConfig, get_config, iws, tiny
 from hw_core.model.schedule import NoiseSchedule
 from hw_core.model.world_model import WorldModel

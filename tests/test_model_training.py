@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from hw_core.model.bench import fill_zero_branches
+from hw_core.bench.model import fill_zero_branches
 from hw_core.model.rollout import WorldModelRunner
 from hw_core.model.train import AutoencoderObjective, DynamicsObjective
 from hw_core.model.world_model import WorldModel, load_world_model, save_world_model

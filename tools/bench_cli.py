@@ -35,7 +35,7 @@ def cmd_latency(args) -> int:
 
 
 def cmd_model(args) -> int:
-    from hw_core.model.bench import bench_model
+    from hw_core.bench.model import bench_model
 
     print_report("model", bench_model(tiny_steps=args.steps, include_iws=not args.tiny_only), args.json)
     return 0

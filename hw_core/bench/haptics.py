@@ -14,7 +14,6 @@ toggles by ±`step_nm` every 0.5 s. From leader/state (one per CAN cycle) it mea
 from __future__ import annotations
 
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -22,10 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from hw_core import topics
+from hw_core.bench.rig import start_rig
 from hw_core.ports import free_port
 from hw_core.clock import mono_s
 from hw_core.config import load_task
-from hw_core.paths import REPO_ROOT
 from hw_core.robot.model import RobotModel
 from hw_core.supervision import percentile
 from hw_core.transport import Transport
@@ -44,12 +43,7 @@ def _run_filter(filter_kind: str, duration_s: float, step_nm: float) -> dict:
     cfg = load_task("demo", overrides)
     model = RobotModel.load(cfg.robot.mount)
     with tempfile.TemporaryDirectory() as tmp:
-        argv = [sys.executable, "-m", "tools.cli", "run", "demo", "--duration", str(duration_s + 8),
-                "--out", str(Path(tmp) / "run")]
-        for k, v in overrides.items():
-            value = "[" + ",".join(f'"{x}"' for x in v) + "]" if isinstance(v, list) else v
-            argv += ["--set", f"{k}={value}"]
-        rig = subprocess.Popen(argv, cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        rig = start_rig(cfg, Path(tmp) / "run", duration_s=duration_s + 8)
         transport = Transport(cfg.transport, "bench")
         try:
             states = transport.subscriber(topics.LEADER_STATE, keep_all=True)

@@ -13,11 +13,12 @@ namespaces linked by veth, TLS and access control as on a LAN).
 from __future__ import annotations
 
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
+from hw_core.bench.rig import start_inference, start_rig, wait_run_argv
+from hw_core.config import load_task
 from hw_core.ports import free_port
 from hw_core.data.episode_reader import read_episode
 from hw_core.paths import REPO_ROOT
@@ -73,22 +74,15 @@ def _stop(proc) -> None:
 def _run(rig_cfg: Path, serve_cfg: Path | None, duration_s: float, out: Path,
          rig_exec=lambda a: a, inf_exec=lambda a: a) -> list[float]:
     """Start the rig (and a remote inference), wait for RUN, measure for duration_s, stop."""
-    cli = [sys.executable, "-m", "tools.cli"]
-    rig = subprocess.Popen(rig_exec(cli + ["run", str(rig_cfg), "--out", str(out)]), cwd=REPO_ROOT,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    rig = start_rig(load_task(str(rig_cfg)), out, wrap=rig_exec)
     inference = status = None
     try:
         if serve_cfg is not None:
             time.sleep(2.0)
-            inference = subprocess.Popen(inf_exec(cli + ["serve", "inference", "--config", str(serve_cfg)]),
-                                         cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
-        status = subprocess.Popen(rig_exec(cli + ["status", "--follow", "--timeout", "60", "--task", str(rig_cfg)]),
-                                  cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        deadline = time.monotonic() + 120
-        for line in status.stdout:
-            if line.startswith("RUN") or time.monotonic() > deadline:
-                break
-        else:
+            inference = start_inference(serve_cfg, out / "inference", wrap=inf_exec)
+        status = subprocess.Popen(rig_exec(wait_run_argv(rig_cfg, 120)), cwd=REPO_ROOT,
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        if status.communicate(timeout=150)[0].strip() != "RUN":
             raise RuntimeError(f"the rig never reached RUN (see {out / 'logs'})")
         time.sleep(duration_s)
     finally:

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from hw_core import topics
+from hw_core.bench.rig import start_rig
 from hw_core.clock import mono_ns
 from hw_core.config import load_task, save_resolved
 from hw_core.paths import REPO_ROOT
@@ -98,10 +99,7 @@ def run_pipeline_bench(duration_s: float = 10.0, task: str = "demo_replay", hops
     cfg = load_task(task, overrides)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        rig_proc = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", "run", task, "--duration", str(duration_s),
-             "--out", str(out)] + [a for k, v in overrides.items() for a in ("--set", f"{k}={v}")],
-            cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        rig_proc = start_rig(cfg, out, duration_s=duration_s)
         echo_cfg = Path(tmp) / "echo.json"
         save_resolved(cfg, echo_cfg)
         udp_port = free_port(socket.SOCK_DGRAM)

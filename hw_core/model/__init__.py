@@ -12,9 +12,10 @@ One model part per file:
   train.py        training loops (CPU, GPU, torchrun/DDP), checkpoints, resume
   rollout.py      the inference path: one sliding-window step at a time
   evaluate.py     torque RMSE and open-loop PSNR on held-out episodes
-  bench.py        latency, parameter counts, training speed
 
-Pure: no zenoh, no python-can; only dataset.py reads MCAP (through hw_core.data).
+Pure: no zenoh, no python-can; only dataset.py reads MCAP (through hw_core.data). It imports
+nothing of the layers above it (the predictor that wraps it, the benchmarks): its benchmark is
+hw_core/bench/model.py.
 """
 
 from hw_core.model.config import ModelConfig, get_config, iws, tiny
