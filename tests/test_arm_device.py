@@ -3,8 +3,8 @@ drills that need the bus's own checks (a motor of the wrong type, a late motor).
 
 import pytest
 
-from hw_core.arm.device import LATE_REPLY_S, FaultDrill, open_arm
-from hw_core.can.bus import MotorMismatch
+from hw_core.arm.device import FaultDrill, open_arm
+from hw_core.can.bus import MotorFault, MotorMismatch
 from hw_core.config import ArmSection, ConfigError, FaultConfig, load_task
 
 
@@ -18,14 +18,18 @@ def test_a_motor_of_the_wrong_type_is_refused_at_enable():
     assert "joint4 (DM4340, id 0x04): register TMAX (23) reads 10, the configured DM4340 needs 28" in str(caught.value)
 
 
-def test_the_late_drill_makes_the_motor_answer_after_the_feedback_deadline():
+def test_the_late_drill_makes_the_motor_late_and_the_bus_faults_it():
     with open_arm("leader", ArmSection(), "body") as opened:
+        motors = opened.motors
+        motors.enable()
         drill = FaultDrill(FaultConfig(kind="late", motor="joint2", after_s=1.0), opened.emulator, start_s=0.0)
         drill.poll(0.5)
-        assert opened.emulator.motor("joint2").reply_delay_s == 0.0
+        assert not opened.emulator.motor("joint2").late
         drill.poll(1.0)
-        assert opened.emulator.motor("joint2").reply_delay_s == LATE_REPLY_S
-        assert LATE_REPLY_S > opened.motors.arm.feedback_deadline_s
+        assert opened.emulator.motor("joint2").late
+        with pytest.raises(MotorFault, match=r"joint2 \(DM8009, id 0x02\): answers late"):
+            for _ in range(2 * motors.arm.late_window):
+                motors.send_torques([0.0] * 8)
 
 
 def test_the_late_limit_comes_from_the_task(tmp_path):

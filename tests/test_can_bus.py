@@ -258,9 +258,12 @@ def test_enable_reads_every_motors_mode_and_ranges_before_enabling(emulated):
     assert counts["read"] == 4 * 8  # CTRL_MODE, PMAX, VMAX, TMAX of each motor
 
 
+LATE_BY_S = 0.006  # a late motor's answer on the fake clock: past the 5 ms feedback deadline
+
+
 class ClockedArmPort:
-    """The emulated arm as a frame port on a fake clock: a motor's answer falls due its injected
-    `reply_delay_s` after the frame, and waiting in recv moves the clock on (no real time
+    """The emulated arm as a frame port on a fake clock: an answer falls due at once, a late
+    motor's LATE_BY_S after the frame, and waiting in recv moves the clock on (no real time
     passes, so nothing here depends on how loaded the machine is)."""
 
     def __init__(self, emulator: ArmEmulator):
@@ -269,7 +272,8 @@ class ClockedArmPort:
         self.pending: list = []  # (due, order, Frame)
 
     def send(self, frame, timeout=None, fd=None):
-        delay, replies = self.emulator.handle_delayed(frame)
+        replies, late = self.emulator.handle_with_lateness(frame)
+        delay = LATE_BY_S if late else 0.0
         self.pending += [(self.now + delay, len(self.pending) + self.now, r) for r in replies]
         self.pending.sort(key=lambda item: item[:2])
 
@@ -300,7 +304,7 @@ def test_a_motor_that_always_answers_late_is_counted_late_and_faults_at_the_limi
     port, mb = clocked_bus(monkeypatch, LATE_ARM)
     with mb:
         mb.enable()  # enable waits reply_timeout_s (50 ms): a 6 ms answer is in time there
-        port.emulator.motor("joint3").reply_delay_s = 0.006  # past the 5 ms feedback deadline
+        port.emulator.motor("joint3").late = True
         sent = 0
         with pytest.raises(MotorFault) as caught:
             for _ in range(100):
@@ -324,7 +328,7 @@ def test_a_motor_late_now_and_then_is_counted_but_not_a_fault(monkeypatch):
         mb.enable()
         joint3 = port.emulator.motor("joint3")
         for k in range(200):
-            joint3.reply_delay_s = 0.006 if k % 4 == 0 else 0.0  # one command in four answered late
+            joint3.late = k % 4 == 0  # one command in four answered late
             mb.send_torques([0.0] * 8)
             port.now += LOOP_REST_S
         assert mb.enabled
@@ -336,17 +340,25 @@ def test_late_limit_must_fit_its_window():
         MotorBus(BusConfig(interface="virtual", channel="unused"), ArmConfig(late_window=20, late_limit=30))
 
 
-def test_the_in_process_arm_holds_a_late_motors_answer_until_it_is_due():
+def test_a_late_motor_on_the_in_process_arm_is_counted_late_and_faults_at_the_limit():
+    """The arm_can path (InProcessArmBus, real time): the late motor's answers arrive after
+    the bus stopped waiting, so however the machine is loaded each one is counted late."""
     from hw_core.can.emulator_server import InProcessArmBus
-    from hw_core.can.protocol import encode_refresh
 
     emu = ArmEmulator(RigidJointsPlant())
-    emu.motor("joint3").reply_delay_s = 3600.0
     port = InProcessArmBus(emu)
-    port.send(encode_refresh(3))
-    port.send(encode_refresh(4))
-    assert port.recv(0.0).arbitration_id == 0x14  # joint4 at once, past joint3's pending answer
-    assert port.recv(0.0) is None                 # joint3's is not due for an hour
+    with MotorBus(BusConfig(interface="virtual", channel="in-process-arm"), LATE_ARM, bus=port) as mb:
+        mb.enable()
+        emu.motor("joint3").late = True
+        sent = 0
+        with pytest.raises(MotorFault, match="joint3 .*answers late") as caught:
+            for _ in range(100):
+                sent += 1
+                mb.send_torques([0.0] * 8)
+        assert sent == LATE_ARM.late_limit
+        assert mb.motors[2].late_feedbacks >= LATE_ARM.late_limit - 1  # (+ the disable's answers, late too)
+    assert caught.value.motors == ("joint3",)
+    assert all_disabled(emu)
 
 
 # --- scan ---------------------------------------------------------------------------------------

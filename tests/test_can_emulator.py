@@ -260,12 +260,12 @@ def test_a_motor_of_another_actual_type_answers_that_types_ranges_and_maps_with_
         ArmEmulator(actual_types={"joint9": "DM4310"})
 
 
-def test_a_late_motor_says_how_late_it_answers():
+def test_a_late_motor_answers_and_says_it_is_late():
     emu = ArmEmulator()
-    emu.motor("joint3").reply_delay_s = 0.02
-    delay, replies = emu.handle_delayed(P.encode_refresh(3))
-    assert delay == 0.02 and len(replies) == 1
-    assert emu.handle_delayed(P.encode_refresh(4))[0] == 0.0
+    emu.motor("joint3").late = True
+    replies, late = emu.handle_with_lateness(P.encode_refresh(3))
+    assert late and len(replies) == 1
+    assert emu.handle_with_lateness(P.encode_refresh(4))[1] is False
 
 
 def test_register_write_changes_the_mapping_and_the_clip():

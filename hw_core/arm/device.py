@@ -31,9 +31,6 @@ def arm_config(arm: ArmSection) -> ArmConfig:
     return ArmConfig(command_timeout_s=timeout, late_limit=arm.motor_late_limit)
 
 
-LATE_REPLY_S = 0.01  # a drilled late motor answers 10 ms after each frame: past the 5 ms deadline
-
-
 def wrong_type_of(motor_type: str) -> str:
     """Another motor type with other ranges, for the `wrong_type` drill."""
     return "DM4310" if motor_type != "DM4310" else "DM4340"
@@ -99,7 +96,7 @@ class FaultDrill:
             elif self.fault.kind == "corrupt":
                 motor.corrupt = True
             elif self.fault.kind == "late":
-                motor.reply_delay_s = LATE_REPLY_S
+                motor.late = True
 
 
 @contextmanager

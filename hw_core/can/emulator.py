@@ -126,7 +126,9 @@ class MotorEmulator:
         self.t_rotor = NOMINAL_T_ROTOR
         self.silent = False  # injected: receives and obeys, answers nothing
         self.corrupt = False  # injected: answers with truncated frames
-        self.reply_delay_s = 0.0  # injected: answers this long after each frame (a late motor)
+        # injected: answers each frame, but only after the host has stopped waiting for the
+        # answer (see emulator_server.InProcessArmBus): a motor that always answers late.
+        self.late = False
         self.frame_counts: Counter = Counter()  # kinds of frames handled
 
     # --- ids and ranges as the registers say -------------------------------------------------
@@ -321,18 +323,18 @@ class ArmEmulator:
         raise KeyError(f"no motor named {key!r}")
 
     def handle(self, frame: Frame) -> list[Frame]:
-        return self.handle_delayed(frame)[1]
+        return self.handle_with_lateness(frame)[0]
 
-    def handle_delayed(self, frame: Frame) -> tuple[float, list[Frame]]:
-        """The replies to `frame` and how long after it the motor sends them (seconds)."""
+    def handle_with_lateness(self, frame: Frame) -> tuple[list[Frame], bool]:
+        """The replies to `frame`, and whether the motor answering is injected as late."""
         with self.lock:
             index = self._addressee(frame)
             if index is None:
                 self.ignored_frames += 1
-                return 0.0, []
+                return [], False
             q, dq = self.plant.state()
             motor = self.motors[index]
-            return motor.reply_delay_s, motor.handle(frame, float(q[index]), float(dq[index]))
+            return motor.handle(frame, float(q[index]), float(dq[index])), motor.late
 
     def _addressee(self, frame: Frame) -> "int | None":
         """Index of the motor `frame` is for, by the motors' current ESC_ID registers."""

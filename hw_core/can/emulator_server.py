@@ -6,9 +6,9 @@
 - `EmulatedBus`: an emulated OpenArm on a fresh python-can `virtual` channel of this process;
   open a `MotorBus` on its `bus_config` to talk to it.
 - `InProcessArmBus`: an emulated arm as a frame port a `MotorBus` talks to directly, for the
-  arm_can process: answers at once (or, for a motor injected as late, after its delay), no
-  thread and no message copies, so a 500 Hz CAN loop of an emulated arm costs about what it
-  costs with a real adapter.
+  arm_can process: answers at once (a motor injected as late: just after the host stops
+  waiting), no thread and no message copies, so a 500 Hz CAN loop of an emulated arm costs
+  about what it costs with a real adapter.
 
 Frames only: python-can is reached through `bus.CanPort` (bus.py is the one module importing it).
 """
@@ -196,11 +196,15 @@ class InProcessArmBus:
     """A frame port (CanPort's send/recv/shutdown) whose other end is an `ArmEmulator`, in the
     sending thread.
 
-    Every frame sent is answered at once (as real motors answer within ~0.1 ms), or after the
-    motor's injected `reply_delay_s` (a late motor), and before it is handled the plant advances
-    by the real time since the previous frame (the motors hold their newest command in
-    between). After a long pause (a stopped process) the arm advances at most `max_gap_s`,
-    enough for the motors' command timeout to fire.
+    Every frame sent is answered at once (as real motors answer within ~0.1 ms), and before it
+    is handled the plant advances by the real time since the previous frame (the motors hold
+    their newest command in between). After a long pause (a stopped process) the arm advances
+    at most `max_gap_s`, enough for the motors' command timeout to fire.
+
+    A motor injected as `late` answers just after the host has stopped waiting: its answers
+    are held until a poll without waiting (timeout 0) finds nothing else, which is how the
+    motor bus ends a collection past its deadline. So the host finds each of them on its next
+    look, before its next command: late, whatever the machine's timing.
     """
 
     def __init__(self, emulator: ArmEmulator, max_gap_s: float = 0.25, min_step_s: float = 0.001):
@@ -208,7 +212,8 @@ class InProcessArmBus:
         self.emulator = emulator
         self.max_gap_s = max_gap_s
         self.min_step_s = min_step_s  # the 8 frames of one cycle share one plant step
-        self._replies: deque = deque()  # (due time, Frame), in the order they were made
+        self._replies: deque = deque()
+        self._late_replies: list = []  # a late motor's answers, until the host stops waiting
         self._last = time.monotonic()
 
     def send(self, frame: Frame, timeout: "float | None" = None, fd: "bool | None" = None) -> None:
@@ -217,24 +222,19 @@ class InProcessArmBus:
         if gap >= self.min_step_s:
             self._last = now
             self.emulator.advance(min(gap, self.max_gap_s))
-        delay_s, replies = self.emulator.handle_delayed(frame)
-        self._replies.extend((now + delay_s, reply) for reply in replies)
+        replies, late = self.emulator.handle_with_lateness(frame)
+        (self._late_replies if late else self._replies).extend(replies)
 
     def recv(self, timeout_s: float) -> "Frame | None":
-        deadline = time.monotonic() + max(0.0, timeout_s)
-        while True:
-            now = time.monotonic()
-            if self._replies and self._replies[0][0] <= now:  # the usual case: answered at once
-                return self._replies.popleft()[1]
-            due = next((item for item in self._replies if item[0] <= now), None)
-            if due is not None:  # a punctual motor's answer behind a late one's
-                self._replies.remove(due)
-                return due[1]
-            if now >= deadline:
-                return None
-            # Nothing will arrive unless we send, or a late reply falls due: wait for that.
-            next_due = min((item[0] for item in self._replies), default=deadline)
-            time.sleep(max(0.0, min(next_due, deadline, now + 0.05) - now))
+        if self._replies:
+            return self._replies.popleft()
+        if timeout_s <= 0:  # the host has stopped waiting: the late answers arrive now
+            self._replies.extend(self._late_replies)
+            self._late_replies.clear()
+            return None
+        time.sleep(min(timeout_s, 0.05))  # nothing arrives unless we send: a silent motor, wait it out
+        return self._replies.popleft() if self._replies else None
 
     def shutdown(self) -> None:
         self._replies.clear()
+        self._late_replies.clear()
