@@ -1,7 +1,9 @@
 """Child processes of the supervisor: start, watch, restart with backoff, stop.
 
-Children get PR_SET_PDEATHSIG, so even a SIGKILLed supervisor leaves no orphan; a clean
-stop sends SIGTERM, waits, then SIGKILLs whatever is left.
+Children get PR_SET_PDEATHSIG, so even a SIGKILLed supervisor leaves no orphan: SIGKILL for
+most, SIGTERM for the arms, which then fade their feedback out and ramp down while their
+gravity compensation holds, before disabling (their stop is bounded: about fade + ramp). A
+clean stop sends SIGTERM, waits, then SIGKILLs whatever is left.
 
 The processes that can wait (the logger buffers, the viewer is for eyes at 10 Hz) run at a
 lower CPU priority, so that on a small machine the CAN loops and the model's step get the
@@ -28,11 +30,15 @@ STABLE_AFTER_S = 10.0  # a child up this long has its backoff reset
 
 # Niceness increments by process name (0 for the others).
 PROCESS_NICE = {"logger": 5, "viewer": 10}
+# What a child gets when the supervisor dies (SIGKILL for the others).
+PARENT_DEATH_SIGNAL = {"leader": signal.SIGTERM, "follower": signal.SIGTERM}
 
 
-def _child_setup(nice: int) -> None:
+def _child_setup(nice: int, parent_death_signal: int, parent_pid: int) -> None:
     libc = ctypes.CDLL("libc.so.6", use_errno=True)
-    libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    libc.prctl(PR_SET_PDEATHSIG, parent_death_signal)
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os.kill(os.getpid(), parent_death_signal)
     if nice:
         os.nice(nice)
 
@@ -55,7 +61,9 @@ class Child:
         log = open(self.log_path, "ab")
         self.proc = subprocess.Popen(self.argv, stdout=log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL,
-                                     preexec_fn=functools.partial(_child_setup, self.nice))
+                                     preexec_fn=functools.partial(
+                                         _child_setup, self.nice,
+                                         PARENT_DEATH_SIGNAL.get(self.name, signal.SIGKILL), os.getpid()))
         log.close()
         self.started_at = mono_s()
 

@@ -36,7 +36,10 @@ def camera_image(camera: str) -> Topic:
 
 
 def heartbeat(process: str) -> Topic:
-    return Topic(f"heartbeat/{process}", Heartbeat, QoS.LOSSLESS)
+    # LATEST: every process publishes its heartbeat from its own loop (the CAN loop among
+    # them), which must never block on a stalled subscriber; the supervisor needs only the
+    # newest, and a late one is exactly what it watches for.
+    return Topic(f"heartbeat/{process}", Heartbeat, QoS.LATEST)
 
 
 LEADER_STATE = Topic("leader/state", JointState, QoS.LATEST)

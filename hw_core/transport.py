@@ -116,6 +116,12 @@ class Publisher:
         self._pub.put(msg.encode())
         return msg
 
+    @property
+    def has_subscribers(self) -> bool:
+        """Whether a route to at least one subscriber is established (a fresh session needs
+        ~0.5 s before its first message reaches anyone)."""
+        return bool(self._pub.matching_status.matching)
+
     def put_raw(self, payload: bytes) -> None:
         """Publish bytes as they are (tests and fault injection only)."""
         self._pub.put(payload)

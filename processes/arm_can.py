@@ -6,8 +6,11 @@ leader:   ≥ 500 Hz; torque = own gravity compensation + the newest TorqueComma
 follower: PD tracking of leader/state (phase 1) or follower/cmd (a policy) with OpenArm's
           follower gains; holds position and says so when commands stop; publishes
           follower/state with the measured torque.
-Both ramp torque in after enabling and out before disabling; any motor fault disables the
-arm and is reported (heartbeat error → supervisor SAFE) with the motor and the code.
+The motors are enabled only once the supervisor gives permission (every process up, no
+fault latched) and the loop holds its rate (hw_core/arm/enable.py). Both ramp torque in after
+enabling and out before disabling. A motor fault disables the arm and is reported (heartbeat
+"fault": the supervisor latches SAFE, naming the motor and the code); the arm stays disabled,
+and the process up, until the operator clears it (`hapticworld fault clear`).
 """
 
 import argparse
@@ -18,6 +21,7 @@ import numpy as np
 
 from hw_core import topics
 from hw_core.arm.device import FaultDrill, open_arm
+from hw_core.arm.enable import EnableGate
 from hw_core.arm.follower import FollowerControl, FollowerGains
 from hw_core.arm.leader import LeaderControl, LeaderLimits
 from hw_core.can.bus import BusOpenError
@@ -34,7 +38,8 @@ def leader_control(cfg, model) -> LeaderControl:
         feedback_clamp_nm=np.array(s.torque_clamp_nm), wire_clamp_nm=np.array(s.wire_clamp_nm),
         staleness_s=s.staleness_ms / 1000, status_timeout_s=s.status_timeout_ms / 1000,
         velocity_limit=np.array(arm.velocity_limit_rad_s), lower=model.limits.lower,
-        upper=model.limits.upper, ramp_s=arm.ramp_s), gravity_compensation=arm.gravity_compensation)
+        upper=model.limits.upper, ramp_s=arm.ramp_s, fade_s=cfg.haptics.fade_s,
+        rate_limit_nm_per_s=cfg.haptics.rate_limit_nm_per_s), gravity_compensation=arm.gravity_compensation)
 
 
 def follower_control(cfg, model) -> FollowerControl:
@@ -54,70 +59,109 @@ def main(argv=None) -> int:
     arm = getattr(cfg, role)
     model = RobotModel.load(cfg.robot.mount)
     with ProcessRuntime(role, cfg) as rt:
-        state_pub = rt.transport.publisher(topics.LEADER_STATE if role == "leader" else topics.FOLLOWER_STATE)
-        status_sub = rt.transport.subscriber(topics.SUPERVISOR_STATUS, keep_all=False)
-        torque_sub = rt.transport.subscriber(topics.LEADER_TORQUE_CMD)
-        command_sub = rt.transport.subscriber(topics.LEADER_STATE if arm.follow == "leader" else topics.FOLLOWER_CMD)
         try:
             with open_arm(role, arm, cfg.robot.mount) as device:
-                motors = device.motors
-                motors.enable()
-                q, dq, tau = motors.state_arrays()
-                now = mono_s()
-                drill = FaultDrill(arm.fault, device.emulator, now)
-                if role == "leader":
-                    control = leader_control(cfg, model)
-                    control.start(now)
-                else:
-                    control = follower_control(cfg, model)
-                    control.start(now, q)
-                rt.log.info("%s enabled on %s:%s (%s)", role, arm.interface,
-                            arm.channel or "private", arm.device)
-                publish_every = max(1, round(arm.loop_hz / arm.publish_hz))
-                wire = np.zeros(8)
-                for cycle in rt.loop(arm.loop_hz):
-                    now = mono_s()
-                    drill.poll(now)
-                    status = status_sub.latest()
-                    if role == "leader":
-                        if status is not None:
-                            control.on_status(status.mode, status.feedback_enabled, now)
-                        cmd = torque_sub.latest()
-                        if cmd is not None:
-                            control.on_torque_command(cmd.tau, cmd.header.stamp_ns, cmd.feedback_on, now, cmd.step)
-                        wire, _ = control.compute(now, stamp_ns(), q, dq)
-                        motors.send_torques(wire)
-                        rt.set_health("ok", control.reason if control.reason else "")
-                    else:
-                        cmd = command_sub.latest()
-                        if cmd is not None:
-                            control.on_command(cmd.q, now)
-                        commands = control.compute(now, q, dq)
-                        wire = np.array([c.t for c in commands])
-                        motors.send_mit(commands)
-                        rt.set_health("warn" if control.holding else "ok",
-                                      "no command: holding position" if control.holding else "")
-                    q, dq, tau = motors.state_arrays()
-                    if cycle.index % publish_every == 0:
-                        state_pub.put(JointState(role=role, q=q, dq=dq, tau=tau, tau_cmd=wire,
-                                                 motor_state=[m.state for m in motors.motors],
-                                                 enabled=True,
-                                                 feedback_step=control.cmd_step if role == "leader" else -1))
-                # Ramp down before the motors are disabled (leader: no step in what the hand feels).
-                if role == "leader":
-                    control.stop(mono_s())
-                    while not control.stopped(mono_s()):
-                        wire, _ = control.compute(mono_s(), stamp_ns(), q, dq)
-                        motors.send_torques(wire)
-                        q, dq, tau = motors.state_arrays()
-                        rt.heartbeat()
-                        time.sleep(1.0 / arm.loop_hz)
-        except (MotorFault, BusOpenError) as exc:
+                run_arm(rt, role, cfg, arm, model, device)
+        except BusOpenError as exc:
             rt.set_health("error", f"{role}: {exc}")
             rt.heartbeat(force=True)
-            rt.log.error("%s: %s; motors disabled", role, exc)
+            rt.log.error("%s: %s", role, exc)
             return 3
     return 0
+
+
+def run_arm(rt: ProcessRuntime, role: str, cfg, arm, model, device) -> None:
+    """The loop: motors disabled until the rig can feed them (EnableGate), enabled, and after a
+    fault disabled again until the operator has cleared it."""
+    state_pub = rt.transport.publisher(topics.LEADER_STATE if role == "leader" else topics.FOLLOWER_STATE)
+    status_sub = rt.transport.subscriber(topics.SUPERVISOR_STATUS, keep_all=False)
+    torque_sub = rt.transport.subscriber(topics.LEADER_TORQUE_CMD)
+    command_sub = rt.transport.subscriber(topics.LEADER_STATE if arm.follow == "leader" else topics.FOLLOWER_CMD)
+    motors = device.motors
+    gate = EnableGate(1.0 / arm.loop_hz, cfg.safety.status_timeout_ms / 1000)
+    publish_every = max(1, round(arm.loop_hz / arm.publish_hz))
+    control, drill, faulted_before = None, None, False
+    q = dq = tau = wire = np.zeros(8)
+    for cycle in rt.loop(arm.loop_hz):
+        now = mono_s()
+        gate.on_cycle(cycle.t, cycle.now)
+        status = status_sub.latest()
+        if status is not None:
+            gate.on_status(status.arms_enable, status.fault, now)
+        if control is None:  # motors disabled
+            waiting = gate.waiting_for(now)
+            if waiting:
+                rt.set_health("fault" if gate.fault else ("warn" if faulted_before else "ok"), waiting)
+                continue
+            try:
+                if faulted_before:
+                    motors.clear_errors()
+                motors.enable()
+                q, dq, tau = motors.state_arrays()
+            except MotorFault as exc:
+                faulted_before = True
+                on_fault(rt, gate, role, exc)
+                continue
+            if role == "leader":
+                control = leader_control(cfg, model)
+                control.start(now)
+            else:
+                control = follower_control(cfg, model)
+                control.start(now, q)
+            drill = drill or FaultDrill(arm.fault, device.emulator, now)
+            rt.set_health("ok")
+            rt.log.info("%s enabled on %s:%s (%s)", role, arm.interface, arm.channel or "private", arm.device)
+        try:
+            drill.poll(now)
+            if role == "leader":
+                if status is not None:
+                    control.on_status(status.mode, status.feedback_enabled, now)
+                cmd = torque_sub.latest()
+                if cmd is not None:
+                    control.on_torque_command(cmd.tau, cmd.header.stamp_ns, cmd.feedback_on, now, cmd.step)
+                wire, _ = control.compute(now, stamp_ns(), q, dq)
+                motors.send_torques(wire)
+                rt.set_health("ok", control.reason if control.reason else "")
+            else:
+                cmd = command_sub.latest()
+                if cmd is not None:
+                    control.on_command(cmd.q, now)
+                commands = control.compute(now, q, dq)
+                wire = np.array([c.t for c in commands])
+                motors.send_mit(commands)
+                rt.set_health("warn" if control.holding else "ok",
+                              "no command: holding position" if control.holding else "")
+            q, dq, tau = motors.state_arrays()
+        except MotorFault as exc:  # the bus has disabled every motor
+            control, faulted_before = None, True
+            on_fault(rt, gate, role, exc)
+            continue
+        if cycle.index % publish_every == 0:
+            state_pub.put(JointState(role=role, q=q, dq=dq, tau=tau, tau_cmd=wire,
+                                     motor_state=[m.state for m in motors.motors], enabled=True,
+                                     feedback_step=control.cmd_step if role == "leader" else -1))
+    # Stopping (SIGTERM, or the supervisor died: PR_SET_PDEATHSIG sends SIGTERM to the arms).
+    # Leader: feedback fades out while gravity compensation holds, then gravity ramps out, and
+    # only then are the motors disabled (open_arm's exit): no step in what the hand feels.
+    if role == "leader" and control is not None:
+        control.stop(mono_s())
+        try:
+            while not control.stopped(mono_s()):
+                wire, _ = control.compute(mono_s(), stamp_ns(), q, dq)
+                motors.send_torques(wire)
+                q, dq, tau = motors.state_arrays()
+                rt.heartbeat()
+                time.sleep(1.0 / arm.loop_hz)
+        except MotorFault as exc:
+            rt.log.error("%s: %s while stopping; motors disabled", role, exc)
+
+
+def on_fault(rt: ProcessRuntime, gate: EnableGate, role: str, exc: MotorFault) -> None:
+    gate.on_fault(str(exc))
+    rt.set_health("fault", f"{role}: {exc}")
+    rt.heartbeat(force=True)
+    rt.log.error("%s: %s; motors disabled until the operator clears the fault "
+                 "(`hapticworld fault clear`)", role, exc)
 
 
 if __name__ == "__main__":

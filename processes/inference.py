@@ -2,6 +2,9 @@
 
 The action is the newest leader state (teleoperation inside the model) or, when a policy
 drives, the newest follower command; before either arrives, the predictor's own start.
+A bad output (non-finite or out-of-bound torque, a step that raised) is refused, logged with
+the predictor and the joint, and counted; it is a missed deadline, and a predictor that keeps
+at it reports an error (the rig goes SAFE) until it produces good outputs again.
 """
 
 import sys
@@ -12,6 +15,7 @@ import numpy as np
 from hw_core import topics
 from hw_core.clock import mono_s
 from hw_core.predictors import PredictorError, make_predictor
+from hw_core.predictors.output_guard import OutputGuard
 from hw_core.runtime import ProcessRuntime, process_args
 from schemas import N_JOINTS, Prediction
 
@@ -37,6 +41,7 @@ def main(argv=None) -> int:
         start = getattr(predictor, "start_q", None)
         action = np.array(start, dtype=float) if start is not None else np.zeros(N_JOINTS)
         action_stamp_ns = 0
+        guard = OutputGuard(predictor.name)
         rt.log.info("predictor %s (%s) ready", predictor.name, predictor.model_id)
         # Poll fast so that a Tick is answered within ~2 ms of its arrival.
         for cycle in rt.loop(500.0):
@@ -51,13 +56,27 @@ def main(argv=None) -> int:
                 continue
             tick = tick_list[-1]  # a late process skips stale ticks rather than queue up
             t0 = mono_s()
-            out = predictor.step(action)
-            latency_ms = (mono_s() - t0) * 1000.0
-            used = action if out.action is None else out.action
-            pub.put(Prediction(step=tick.step, frame_format=out.frame_format, width=out.width,
-                               height=out.height, frame=out.frame, tau_hat=out.tau,
-                               action=used, action_stamp_ns=action_stamp_ns, latency_ms=latency_ms,
-                               predictor=predictor.name, model_id=predictor.model_id))
+            try:
+                out = predictor.step(action)
+                refused = guard.check_torque(out.tau)
+                if not refused:
+                    used = action if out.action is None else out.action
+                    prediction = Prediction(
+                        step=tick.step, frame_format=out.frame_format, width=out.width,
+                        height=out.height, frame=out.frame, tau_hat=out.tau, action=used,
+                        action_stamp_ns=action_stamp_ns, latency_ms=(mono_s() - t0) * 1000.0,
+                        predictor=predictor.name, model_id=predictor.model_id)
+            except Exception as exc:  # noqa: BLE001 - whatever a predictor does, the process stays up
+                refused = guard.bad(f"step raised {type(exc).__name__}: {exc}")
+            if refused:
+                rt.log.error("step %d not published: %s (%d bad in a row, %d in all)",
+                             tick.step, refused, guard.bad_in_a_row, guard.bad_total)
+                if guard.failing:
+                    rt.set_health("error", f"{refused} ({guard.bad_in_a_row} bad outputs in a row)")
+                continue
+            if rt.health_state == "error":  # good outputs again
+                rt.set_health("ok")
+            pub.put(prediction)
     return 0
 
 

@@ -3,7 +3,8 @@
 Each cycle (200 Hz, so deadlines are judged to ~5 ms):
   publish Tick(k) when step k is due → note Predictions as they arrive → settle passed
   deadlines → read heartbeats, liveliness and operator commands → restart crashed children
-  → publish SystemStatus and print the status line.
+  → publish SystemStatus (at once when the mode, the fault or the arms' permission changes,
+  else at the status rate) and print the status line.
 The mode rules live in hw_core/supervision.py.
 """
 
@@ -24,6 +25,18 @@ from hw_core.viewer import viewer_url
 from schemas import EpisodeEvent, Heartbeat, SystemStatus, Tick
 
 CYCLE_HZ = 200.0
+
+
+def system_status(sup: Supervision, names: list[str], mode: str, reason: str, step: int,
+                  tick_rate_hz: float, feedback_enabled: bool, arms_enable: bool) -> SystemStatus:
+    return SystemStatus(
+        mode=mode, reason=reason[:1024], step=step, tick_rate_hz=tick_rate_hz,
+        deadline_misses=sup.deadline_misses, consecutive_misses=sup.consecutive_misses,
+        latency_p50_ms=sup.latency_p50_ms, latency_p99_ms=sup.latency_p99_ms,
+        feedback_enabled=feedback_enabled, process_names=names,
+        process_alive=[sup.health[n].alive for n in names],
+        process_restarts=[sup.health[n].restarts for n in names],
+        fault=sup.fault[:1024], arms_enable=arms_enable)
 
 
 def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
@@ -61,6 +74,7 @@ def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
         step, next_tick = 0, start
         tick_rate = RateMeter(window_s=2.0)
         status_period, next_status = 1.0 / cfg.rig.status_rate_hz, start
+        last_published = None
         for cycle in rt.loop(CYCLE_HZ):
             now = cycle.now
             if duration_s is not None and now - start >= duration_s:
@@ -82,41 +96,38 @@ def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
                     sup.heartbeat(hb.process, hb.state, hb.message, now)
             sup.set_alive(alive.snapshot())
             for command in commands.drain():
+                note = f"operator: {command.action}"
                 if command.action == "estop":
                     sup.estop = True
                 elif command.action == "release_estop":
                     sup.estop = False
+                elif command.action == "fault_clear":
+                    cleared = sup.clear_fault()
+                    note += f" ({cleared})" if cleared else " (no fault was latched)"
                 else:
                     feedback_enabled = command.action == "feedback_on"
-                status_line.note(f"operator: {command.action}")
+                status_line.note(note)
             for child in children:
                 report = child.poll(now)
                 if report:
                     status_line.note(report)
                 sup.health[child.name].restarts = child.restarts
 
-            if now >= next_status:
+            mode, reason = sup.mode(now)
+            arms_enable = sup.arms_enable(now)
+            changed = (mode, sup.fault, arms_enable, feedback_enabled) != last_published
+            if changed or now >= next_status:
                 next_status = now + status_period
-                mode, reason = sup.mode(now)
-                status = SystemStatus(
-                    mode=mode, reason=reason[:1024], step=step, tick_rate_hz=tick_rate.rate_hz,
-                    deadline_misses=sup.deadline_misses, consecutive_misses=sup.consecutive_misses,
-                    latency_p50_ms=sup.latency_p50_ms, latency_p99_ms=sup.latency_p99_ms,
-                    feedback_enabled=feedback_enabled, process_names=names,
-                    process_alive=[sup.health[n].alive for n in names],
-                    process_restarts=[sup.health[n].restarts for n in names])
+                last_published = (mode, sup.fault, arms_enable, feedback_enabled)
+                status = system_status(sup, names, mode, reason, step, tick_rate.rate_hz,
+                                       feedback_enabled, arms_enable)
                 status_pub.put(status)
                 status_line.show(now - start, status)
 
         # Clean shutdown: SAFE first (feedback off everywhere), then the children.
         mode, _ = sup.mode(mono_s())
-        status_pub.put(SystemStatus(
-            mode="SAFE", reason="supervisor stopping", step=step, tick_rate_hz=0.0,
-            deadline_misses=sup.deadline_misses, consecutive_misses=sup.consecutive_misses,
-            latency_p50_ms=sup.latency_p50_ms, latency_p99_ms=sup.latency_p99_ms,
-            feedback_enabled=False, process_names=names,
-            process_alive=[sup.health[n].alive for n in names],
-            process_restarts=[sup.health[n].restarts for n in names]))
+        status_pub.put(system_status(sup, names, "SAFE", "supervisor stopping", step, 0.0,
+                                     feedback_enabled=False, arms_enable=False))
         event_pub.put(EpisodeEvent(kind="stop", episode="", note="supervisor stopping"))
         rt.heartbeat(force=True)
         time.sleep(0.3)  # let the logger record the stop before it is told to exit

@@ -21,6 +21,9 @@ TAU = Floats(N_JOINTS, -1000.0, 1000.0)
 NAME = Str(64)
 IMAGE_FORMATS = ("jpeg", "png")
 MODES = ("STARTING", "RUN", "DEGRADED", "SAFE", "ESTOP")
+OPERATOR_ACTIONS = ("estop", "release_estop", "feedback_on", "feedback_off", "fault_clear")
+# A heartbeat's state: "fault" is an error that latches (a motor fault) until the operator clears it.
+HEALTH_STATES = ("ok", "warn", "error", "fault")
 
 
 @message("hw.JointState", 1)
@@ -97,7 +100,7 @@ class Prediction(Message):
     model_id: Annotated[str, Str(128)]
 
 
-@message("hw.SystemStatus", 1)
+@message("hw.SystemStatus", 2)
 class SystemStatus(Message):
     """The supervisor's view: mode, deadline bookkeeping and process health."""
 
@@ -113,6 +116,10 @@ class SystemStatus(Message):
     process_names: Annotated[tuple[str, ...], ListOf(NAME, max_len=32)]
     process_alive: Annotated[tuple[bool, ...], ListOf(Bool(), max_len=32)]
     process_restarts: Annotated[tuple[int, ...], ListOf(Int(0, 10**9), max_len=32)]
+    # A latched motor fault ("" none): the arms stay disabled until the operator clears it.
+    fault: Annotated[str, Str(1024)] = ""
+    # Whether the arms may be enabled: every other process is up and no fault is latched.
+    arms_enable: Annotated[bool, Bool()] = False
 
     def validate(self):
         n = len(self.process_names)
@@ -132,20 +139,20 @@ class EpisodeEvent(Message):
     note: Annotated[str, Str(1024)]
 
 
-@message("hw.OperatorCommand", 1)
+@message("hw.OperatorCommand", 2)
 class OperatorCommand(Message):
     """An operator's order to the supervisor (viewer, CLI, or a hardware e-stop button)."""
 
-    action: Annotated[str, Str(16, ("estop", "release_estop", "feedback_on", "feedback_off"))]
+    action: Annotated[str, Str(16, OPERATOR_ACTIONS)]
 
 
-@message("hw.Heartbeat", 1)
+@message("hw.Heartbeat", 2)
 class Heartbeat(Message):
     """Sent by every process's main loop; a late heartbeat means a hung process."""
 
     process: Annotated[str, NAME]
     pid: Annotated[int, Int(0, 2**31)]
-    state: Annotated[str, Str(8, ("ok", "warn", "error"))]
+    state: Annotated[str, Str(8, HEALTH_STATES)]
     message: Annotated[str, Str(512)]
     loop_hz: Annotated[float, Float(0.0, 1e6)]
     overruns: Annotated[int, Int(0, MAX_U63)]

@@ -54,6 +54,51 @@ class StatusWatch:
     def wait_mode(self, modes, timeout_s):
         return wait_for(lambda: self.mode() in modes, timeout_s)
 
+    def wait_for_reason(self, text, timeout_s):
+        return wait_for(lambda: self.mode() is not None and text in self.last.reason, timeout_s)
+
+    def close(self):
+        self.transport.close()
+
+
+def pressing_into_the_wall(leader, state, wall_q4=1.35):
+    """The emulated hand has pushed joint4 past the virtual wall and the leader renders the
+    push-back (past the enable ramp, which alone also differs from gravity)."""
+    return state.q[3] > wall_q4 + 0.02 and leader.feedback(state) > 0.5
+
+
+class LeaderWatch:
+    """A test-side peer keeping every leader/state it receives: the torque the leader put on
+    the wire (tau_cmd) at its q, stamped by the leader, to wait on and to judge."""
+
+    def __init__(self, rig, model):
+        self.model = model
+        self.states = []
+        self.transport = Transport(TransportConfig(rig=rig["rig"], hub=rig["hub"]), "test-leader")
+        self.transport.on_message(topics.LEADER_STATE, self.states.append)
+
+    def feedback(self, state):
+        """The largest part of the wire torque beyond gravity compensation, N·m."""
+        import numpy as np
+
+        return float(np.abs(np.array(state.tau_cmd) - self.model.gravity(np.array(state.q))).max())
+
+    def wait(self, predicate, timeout_s):
+        """The first state (from now on) for which predicate(state) holds, or None."""
+        start = len(self.states)
+        seen = [start]
+
+        def probe():
+            for state in self.states[seen[0]:]:
+                seen[0] += 1
+                if predicate(state):
+                    return state
+            return None
+        return wait_for(probe, timeout_s)
+
+    def since(self, stamp_ns):
+        return [s for s in self.states if s.header.stamp_ns > stamp_ns]
+
     def close(self):
         self.transport.close()
 

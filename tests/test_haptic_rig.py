@@ -2,6 +2,8 @@
 
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -10,7 +12,7 @@ import pytest
 from hw_core.data.episode_reader import read_episode
 from hw_core.robot.model import RobotModel
 from tests.helpers import wait_for
-from tests.rig import StatusWatch, child_pid, make_rig, start_rig, stop
+from tests.rig import REPO, LeaderWatch, pressing_into_the_wall, StatusWatch, child_pid, make_rig, start_rig, stop
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -66,32 +68,34 @@ def test_sigkill_haptics_leaves_gravity_compensation_only(tmp_path):
     rig = make_rig(tmp_path, PRESS.format(feedback="true", start=1.0).replace(
         "press_hold_s = 3.0", "press_hold_s = 60.0"), "kill")
     proc = start_rig(rig)
-    model = RobotModel.load("body")
     try:
-        watch = StatusWatch(rig)
+        watch, leader = StatusWatch(rig), LeaderWatch(rig, RobotModel.load("body"))
         assert watch.wait_mode({"RUN"}, 60), stop(proc)
-        time.sleep(4.0)                                # the hand is pressing, feedback is on
+        # The hand presses into the wall and feedback is felt (waited for, not slept for).
+        assert leader.wait(lambda s: pressing_into_the_wall(leader, s), 60), stop(proc)
         os.kill(child_pid(rig, "haptics"), signal.SIGKILL)
         killed_ns = time.time_ns()
-        time.sleep(2.0)
+        assert leader.wait(lambda s: s.header.stamp_ns > killed_ns + 1.5e9, 30), stop(proc)
         watch.close()
+        leader.close()
     finally:
         output = stop(proc)
-    states = leader_states(rig["out"])
     staleness_ns = 50e6
-    extra = [(s["header"]["stamp_ns"], np.abs(np.array(s["tau_cmd"]) - model.gravity(np.array(s["q"]))).max(),
-              s["feedback_step"]) for s in states]
-    before = [e for t, e, _ in extra if killed_ns - 1e9 < t < killed_ns]
-    last_step = max(step for t, _, step in extra if t < killed_ns)
-    # The killed process's last command, once stale, is never applied. The supervisor restarts
-    # haptics after 0.5 s; a command of the new process (a newer step) may be felt again.
-    after = [e for t, e, step in extra
-             if killed_ns + staleness_ns + 5e6 < t < killed_ns + 1.5e9 and step <= last_step]
+    states = leader.states
+    # The killed process's last command: the newest step in any state up to the staleness
+    # limit after the kill (one may still have been on its way when the signal landed).
+    last_step = max(s.feedback_step for s in states if s.header.stamp_ns < killed_ns + staleness_ns)
+    before = [leader.feedback(s) for s in states if killed_ns - 1e9 < s.header.stamp_ns < killed_ns]
+    # Once stale, it is never applied. The supervisor restarts haptics after 0.5 s; a command
+    # of the new process (a newer step) may be felt again.
+    after = [leader.feedback(s) for s in states
+             if killed_ns + staleness_ns + 5e6 < s.header.stamp_ns < killed_ns + 1.5e9
+             and s.feedback_step <= last_step]
     assert before and max(before) > 0.5, output       # feedback was being felt
     assert after and max(after) < 0.05, output        # gravity compensation only
 
 
-def test_motor_fault_disables_the_arm_and_names_the_motor(tmp_path):
+def test_motor_fault_latches_until_the_operator_clears_it(tmp_path):
     rig = make_rig(tmp_path, """
 [rig]
 processes = ["leader", "logger"]
@@ -107,13 +111,24 @@ after_s = 3.0
         watch = StatusWatch(rig)
         assert watch.wait_mode({"RUN"}, 60), stop(proc)
         assert watch.wait_mode({"SAFE"}, 15)
-        reason = watch.last.reason
+        reason, fault = watch.last.reason, watch.last.fault
+        assert "joint3 (DM4340, id 0x03)" in fault and "over-temperature (0xB)" in fault, fault
+        assert "hapticworld fault clear" in reason and not watch.last.arms_enable
+        # Nothing re-enables the arm by itself: the mode stays SAFE and the fault latched for
+        # longer than the process manager's longest backoff would have taken to restart it.
+        assert not watch.wait_mode({"RUN", "STARTING"}, 9.0), watch.last
+        assert watch.last.fault == fault and watch.last.process_restarts == (0, 0)
+        cleared = subprocess.run([sys.executable, "-m", "tools.cli", "fault", "clear", "--task",
+                                  str(rig["config"])], cwd=REPO, capture_output=True, text=True,
+                                 timeout=60)
+        assert cleared.returncode == 0 and "no fault latched" in cleared.stdout, cleared
+        assert watch.wait_mode({"RUN"}, 15), watch.last       # re-enabled after the clear
         watch.close()
     finally:
         output = stop(proc)
-    assert "joint3 (DM4340, id 0x03)" in reason and "over-temperature (0xB)" in reason, reason
     log = (rig["out"] / "logs" / "leader.log").read_text()
-    assert "motors disabled" in log
+    assert "motors disabled until the operator clears the fault" in log, log
+    assert log.count("leader enabled") == 2, log               # once at start, once after the clear
 
 
 def test_phase1_teleop_records_play_data(tmp_path):

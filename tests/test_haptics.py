@@ -129,3 +129,38 @@ def test_no_output_ever_exceeds_the_clamp(kind, gain, predictions, allowed):
 def test_clamp_turns_non_finite_into_zero():
     out = clamp(np.array([math.nan, math.inf, -math.inf, 100, -100, 0.5, 0, 0]), CLAMP)
     assert list(out) == [0, 0, 0, 4.0, -1.5, 0.5, 0, 0]
+
+
+# ---------------------------------------------------------------------------- freshness
+from hw_core.haptics.freshness import PredictionGate  # noqa: E402
+
+NOW_NS = 1_000_000_000_000
+
+
+def test_gate_refuses_out_of_order_late_and_old_predictions():
+    gate = PredictionGate(period_s=0.1, staleness_s=0.05)
+    assert gate.accept(5, NOW_NS, NOW_NS) == ""
+    assert gate.accept(5, NOW_NS, NOW_NS) == "out of order"        # a duplicate
+    assert gate.accept(4, NOW_NS, NOW_NS) == "out of order"
+    gate.on_tick(9)
+    assert gate.accept(7, NOW_NS, NOW_NS) == "late by step"        # two ticks behind
+    assert gate.accept(8, NOW_NS - int(0.151e9), NOW_NS) == "late by stamp"
+    assert gate.accept(2**62, NOW_NS, NOW_NS) == "ahead of the world step"
+    assert gate.accept(8, NOW_NS - int(0.149e9), NOW_NS) == ""     # one tick late is still rendered
+    assert gate.refused == {"out of order": 2, "late by step": 1, "late by stamp": 1,
+                            "ahead of the world step": 1}
+
+
+def test_a_target_expires_one_step_plus_the_staleness_limit_after_it_came():
+    r = HapticRenderer(gravity, LowPassFilter(1000.0), gain=np.ones(8), clamp_nm=CLAMP,
+                       rate_limit_nm_per_s=1e6, fade_s=0.01, target_hold_s=0.1, target_fade_s=0.05)
+    q = np.zeros(8)
+    r.on_prediction(0, gravity(q) - np.full(8, 1.0), q)
+    outputs = [r.step(DT, True)[0] for _ in range(int(0.2 / DT))]     # the source then hangs
+    at = {round((k + 1) * DT, 3): out for k, out in enumerate(outputs)}
+    assert at[0.1] == pytest.approx(1.0, abs=0.01)                    # held for one step
+    assert 0.0 < at[0.125] < 1.0                                      # fading by the limit
+    assert at[0.15] == 0.0 and max(outputs[int(0.15 / DT):]) == 0.0  # gone, and stays gone
+    r.on_prediction(1, gravity(q) - np.full(8, 1.0), q)               # the source is back
+    back = [r.step(DT, True)[0] for _ in range(4)]
+    assert 0.0 < back[0] < 1.0 and back == sorted(back)               # fading in, not a step

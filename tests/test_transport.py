@@ -92,3 +92,11 @@ def test_default_config_binds_loopback_without_multicast():
     assert cfg.multicast_scouting is False
     assert cfg.hub.startswith("tcp/127.0.0.1:")
     assert all("127.0.0.1" in e for e in cfg.listen)
+
+
+def test_nothing_a_can_loop_publishes_can_block_it():
+    # arm_can publishes its state and, from the same loop, its heartbeat: both must drop
+    # rather than wait when a subscriber (a stopped logger) stops reading.
+    for topic in (topics.LEADER_STATE, topics.FOLLOWER_STATE, topics.heartbeat("leader"),
+                  topics.heartbeat("follower")):
+        assert topic.qos is topics.QoS.LATEST, topic

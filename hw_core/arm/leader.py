@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from hw_core.haptics.render import clamp
+from hw_core.haptics.render import clamp, limit_growth
 
 FEEDBACK_MODES = ("RUN", "DEGRADED")
 
@@ -151,11 +151,3 @@ def _fraction(elapsed_s: float, span_s: float) -> float:
         return 1.0 if elapsed_s >= 0 else 0.0
     return min(1.0, max(0.0, elapsed_s / span_s))
 
-
-def limit_growth(previous: np.ndarray, wanted: np.ndarray, max_change_nm: float) -> np.ndarray:
-    """`wanted`, except that no joint's torque grows away from zero by more than
-    `max_change_nm` beyond where it was (a sign change starts again from zero). Falling toward
-    zero is never held back."""
-    low = np.minimum(previous, 0.0) - max_change_nm
-    high = np.maximum(previous, 0.0) + max_change_nm
-    return np.clip(wanted, low, high)

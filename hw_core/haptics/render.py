@@ -14,10 +14,17 @@ In phase 1 the same law renders the follower's measured torque τ at its measure
 Then: filter (Kalman or low-pass), a weight that fades feedback in/out (feedback off, mode
 not RUN), a rate limit (N·m/s) and the per-joint clamp, in that order, so the clamp is last.
 Non-finite values never leave: they reset the filter and render zero.
+
+A target expires: `target_hold_s` after it was measured it fades out over `target_fade_s`
+(phase 2: one world step, then the staleness limit), so a hung source is never rendered for
+longer than that, and comes back in over `fade_s` when targets return. The rate limit holds
+back growth only: no joint's torque grows away from zero faster than the limit (dt bounded
+by `max_dt_s`, so a stall earns no allowance); falling toward zero is the safe direction.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import numpy as np
@@ -31,10 +38,27 @@ def clamp(tau: np.ndarray, limit_nm: np.ndarray) -> np.ndarray:
     return np.clip(tau, -limit_nm, limit_nm)
 
 
+def limit_growth(previous: np.ndarray, wanted: np.ndarray, max_change_nm: float) -> np.ndarray:
+    """`wanted`, except that no joint's torque grows away from zero by more than
+    `max_change_nm` beyond where it was (a sign change starts again from zero). Falling toward
+    zero is never held back."""
+    low = np.minimum(previous, 0.0) - max_change_nm
+    high = np.maximum(previous, 0.0) + max_change_nm
+    return np.clip(wanted, low, high)
+
+
+def _fraction(elapsed_s: float, span_s: float) -> float:
+    """How far through a span we are, 0..1 (a zero span is done at once)."""
+    if span_s <= 0:
+        return 1.0 if elapsed_s >= 0 else 0.0
+    return min(1.0, max(0.0, elapsed_s / span_s))
+
+
 class HapticRenderer:
     def __init__(self, gravity: Callable[[np.ndarray], np.ndarray], torque_filter: TorqueFilter,
                  gain: np.ndarray, clamp_nm: np.ndarray, rate_limit_nm_per_s: float,
-                 fade_s: float = 0.2):
+                 fade_s: float = 0.2, target_hold_s: float = math.inf, target_fade_s: float = 0.0,
+                 max_dt_s: float = 0.02):
         self.gravity = gravity
         self.filter = torque_filter
         self.gain = np.asarray(gain, dtype=float)
@@ -43,6 +67,9 @@ class HapticRenderer:
             raise ValueError("haptic gains and clamps must be ≥ 0")
         self.rate_limit = float(rate_limit_nm_per_s)
         self.fade_s = fade_s
+        self.target_hold_s, self.target_fade_s = target_hold_s, target_fade_s
+        self.max_dt_s = max_dt_s
+        self.target_age_s = math.inf  # since the last target was measured
         self.weight = 0.0            # 0..1: feedback fades in and out instead of jumping
         self.output = np.zeros(8)
         self.last_step = -1
@@ -68,11 +95,18 @@ class HapticRenderer:
             self.filter.reset()
             return False
         self.filter.measure(target)
+        self.target_age_s = 0.0
         return True
+
+    def target_weight(self) -> float:
+        """1 while the newest target is fresh, fading to 0 as it expires."""
+        return 1.0 - _fraction(self.target_age_s - self.target_hold_s, self.target_fade_s)
 
     def step(self, dt: float, feedback_allowed: bool, cut: bool = False) -> np.ndarray:
         """Advance by dt. `feedback_allowed` False fades out (feedback off, DEGRADED);
         `cut` drops feedback to zero at once (SAFE, e-stop), past the rate limit."""
+        dt = min(max(0.0, dt), self.max_dt_s)
+        self.target_age_s += dt
         raw = self.filter.step(dt)
         if cut:
             self.weight = 0.0
@@ -83,8 +117,8 @@ class HapticRenderer:
             raw = np.zeros(8)
         rate = dt / self.fade_s if self.fade_s > 0 else 1.0
         self.weight = min(1.0, self.weight + rate) if feedback_allowed else max(0.0, self.weight - rate)
+        self.weight = min(self.weight, self.target_weight())
         wanted = self.weight * raw
-        max_change = self.rate_limit * dt
-        limited = self.output + np.clip(wanted - self.output, -max_change, max_change)
-        self.output = clamp(limited, self.clamp_nm)
+        max_change = self.rate_limit * dt if math.isfinite(self.rate_limit) else math.inf
+        self.output = clamp(limit_growth(self.output, wanted, max_change), self.clamp_nm)
         return self.output.copy()

@@ -1,0 +1,150 @@
+"""Fault handling of the whole rig, read off the leader's wire torque (JointState.tau_cmd: what
+the leader last put in its MIT frames, published every other loop cycle here): e-stop, a hung
+inference, a predictor producing garbage. Every wait is on a condition, bounded."""
+
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from hw_core import topics
+from hw_core.robot.model import RobotModel
+from hw_core.transport import Transport, TransportConfig
+from tests.helpers import wait_for
+from tests.rig import REPO, LeaderWatch, pressing_into_the_wall, StatusWatch, child_pid, make_rig, start_rig, stop
+
+pytestmark = pytest.mark.timeout(240)
+
+PRESSING = """
+[rig]
+processes = ["leader", "haptics", "inference", "logger"]
+[safety]
+startup_grace_s = 30.0
+[leader]
+device = "emulated"
+publish_hz = 250.0
+[leader.hand]
+script = "press"
+press_joint = "joint4"
+press_offset_rad = 0.4
+press_start_s = 1.0
+press_ramp_s = 1.0
+press_hold_s = 120.0
+[inference]
+predictor = "virtual_wall"
+[inference.virtual_wall]
+joint = "joint4"
+position_rad = 1.35
+stiffness_nm_per_rad = {stiffness}
+"""
+
+
+class PredictionWatch:
+    def __init__(self, rig):
+        self.predictions = []
+        self.transport = Transport(TransportConfig(rig=rig["rig"], hub=rig["hub"]), "test-predictions")
+        self.transport.on_message(topics.WORLD_PREDICTION, self.predictions.append)
+
+    def close(self):
+        self.transport.close()
+
+
+class FirstEstop:
+    """The stamp of the first ESTOP status the supervisor publishes."""
+
+    def __init__(self, rig):
+        self.stamps = []
+        self.transport = Transport(TransportConfig(rig=rig["rig"], hub=rig["hub"]), "test-estop")
+        self.transport.on_message(topics.SUPERVISOR_STATUS,
+                                  lambda s: self.stamps.append(s.header.stamp_ns) if s.mode == "ESTOP" else None)
+
+    def wait(self):
+        assert wait_for(lambda: self.stamps, 5)
+        return self.stamps[0]
+
+    def close(self):
+        self.transport.close()
+
+
+def pressing_rig(tmp_path, name, stiffness=20.0):
+    rig = make_rig(tmp_path, PRESSING.format(stiffness=stiffness), name)
+    proc = start_rig(rig)
+    watch, leader = StatusWatch(rig), LeaderWatch(rig, RobotModel.load("body"))
+    return rig, proc, watch, leader
+
+
+def test_estop_zeroes_the_feedback_on_the_wire_at_once_and_is_confirmed(tmp_path):
+    rig, proc, watch, leader = pressing_rig(tmp_path, "estop")
+    first_estop = FirstEstop(rig)
+    try:
+        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert leader.wait(lambda s: pressing_into_the_wall(leader, s), 60), stop(proc)
+        estop = subprocess.run([sys.executable, "-m", "tools.cli", "estop", "--task", str(rig["config"])],
+                               cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert estop.returncode == 0 and "the rig is in ESTOP" in estop.stdout, estop
+        estop_ns = first_estop.wait()                # the supervisor published ESTOP (it acted)
+        assert leader.wait(lambda s: s.header.stamp_ns > estop_ns + 0.5e9, 10)
+    finally:
+        output = stop(proc)
+        watch.close()
+        leader.close()
+        first_estop.close()
+    just_before = [leader.feedback(s) for s in leader.states
+                   if estop_ns - 100e6 < s.header.stamp_ns < estop_ns]
+    assert just_before and max(just_before) > 0.5, output     # feedback was being felt
+    after = leader.since(estop_ns)
+    first_zero = next(s for s in after if leader.feedback(s) < 0.05)
+    latency_ms = (first_zero.header.stamp_ns - estop_ns) / 1e6
+    assert latency_ms <= 20.0, (latency_ms, output)
+    assert all(leader.feedback(s) < 0.05 for s in after if s.header.stamp_ns >= first_zero.header.stamp_ns)
+
+
+def test_a_hung_inference_leaves_no_predicted_torque_on_the_wire(tmp_path):
+    rig, proc, watch, leader = pressing_rig(tmp_path, "hang")
+    predictions = PredictionWatch(rig)
+    pid = None
+    try:
+        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert leader.wait(lambda s: pressing_into_the_wall(leader, s), 60), stop(proc)
+        pid = child_pid(rig, "inference")
+        os.kill(pid, signal.SIGSTOP)
+        assert leader.wait(lambda s: s.header.stamp_ns > predictions.predictions[-1].header.stamp_ns + 1e9, 10)
+        last_prediction_ns = predictions.predictions[-1].header.stamp_ns
+        assert watch.wait_mode({"SAFE"}, 10)         # a hung process: heartbeat late
+    finally:
+        if pid:
+            os.kill(pid, signal.SIGCONT)
+        output = stop(proc)
+        watch.close()
+        leader.close()
+        predictions.close()
+    after = leader.since(last_prediction_ns)
+    first_zero = next(s for s in after if leader.feedback(s) < 0.05)
+    # One world step plus the staleness limit (150 ms) after the last prediction, and the
+    # hops from haptics to the leader's next cycle.
+    assert (first_zero.header.stamp_ns - last_prediction_ns) / 1e6 <= 150.0 + 20.0, output
+    assert all(leader.feedback(s) < 0.05 for s in after
+               if first_zero.header.stamp_ns <= s.header.stamp_ns < last_prediction_ns + 1e9)
+
+
+def test_a_predictor_producing_garbage_is_refused_and_drives_the_rig_to_safe(tmp_path):
+    # The stiffest wall allowed, 2.2 rad deep, asks for ~1100 N·m: beyond the message bound.
+    rig = make_rig(tmp_path, PRESSING.format(stiffness=500.0).replace("position_rad = 1.35", "position_rad = -1.0"),
+                   "garbage")
+    proc = start_rig(rig)
+    watch = StatusWatch(rig)
+    try:
+        assert watch.wait_mode({"SAFE"}, 60), stop(proc)
+        assert watch.wait_for_reason("predictor virtual_wall: joint4", 30), watch.last
+        pid = child_pid(rig, "inference")
+        assert not watch.wait_mode({"RUN"}, 2.0)
+        assert child_pid(rig, "inference") == pid     # the process stayed up
+        names = list(watch.last.process_names)
+        assert watch.last.process_restarts[names.index("inference")] == 0
+    finally:
+        output = stop(proc)
+        watch.close()
+    log = (rig["out"] / "logs" / "inference.log").read_text()
+    assert "not published: predictor virtual_wall: joint4 τ̂ =" in log, output
