@@ -149,6 +149,9 @@ class ArmSection:
     kd: list[float] = field(default_factory=lambda: [3.0, 3.0, 3.0, 3.0, 0.2, 0.2, 0.2, 0.2])
     max_speed_rad_s: list[float] = field(default_factory=lambda: [3.0] * 8)
     command_timeout_ms: float = 200.0      # follower: hold position when commands stop
+    # Emulated arm only: every frame on the emulated bus (commands and answers), as a candump log
+    # (`(seconds) <channel> <id>#<data>`), relative to the run directory; "" = none.
+    wire_log: str = ""
     hand: HandConfig = field(default_factory=HandConfig)
     wall: WallConfig = field(default_factory=WallConfig)
     fault: FaultConfig = field(default_factory=FaultConfig)

@@ -55,12 +55,12 @@ def main(argv=None) -> int:
     role_parser.add_argument("--role", choices=["leader", "follower"], required=True)
     role_args, rest = role_parser.parse_known_args(argv)
     role = role_args.role
-    cfg, _ = process_args(role, rest)
+    cfg, args = process_args(role, rest)
     arm = getattr(cfg, role)
     model = RobotModel.load(cfg.robot.mount)
     with ProcessRuntime(role, cfg) as rt:
         try:
-            with open_arm(role, arm, cfg.robot.mount) as device:
+            with open_arm(role, arm, cfg.robot.mount, args.run_dir) as device:
                 run_arm(rt, role, cfg, arm, model, device)
         except BusOpenError as exc:
             rt.set_health("error", f"{role}: {exc}")

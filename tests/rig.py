@@ -122,3 +122,4 @@ hub = "tcp/127.0.0.1:{port}"
 """)
     return {"config": cfg, "out": tmp_path / f"out_{name}", "rig": rig_name,
             "hub": f"tcp/127.0.0.1:{port}"}
+

@@ -208,7 +208,10 @@ def test_demonstrations_recorded_on_a_rig_export_and_read_back(tmp_path):
         events = watch.transport.publisher(topics.EPISODE_EVENT)
         commands = watch.transport.publisher(topics.OPERATOR_COMMAND)
         predictions = watch.transport.subscriber(topics.WORLD_PREDICTION, keep_all=True)
+        leader = watch.transport.subscriber(topics.LEADER_STATE)
         assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        # The leader enables its motors once the rig is up and its loop steady: wait for it.
+        assert wait_for(lambda: leader.latest() is not None, 30), stop(proc)
 
         def run_steps(n):
             seen = []

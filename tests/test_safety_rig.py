@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -148,3 +149,50 @@ def test_a_predictor_producing_garbage_is_refused_and_drives_the_rig_to_safe(tmp
         watch.close()
     log = (rig["out"] / "logs" / "inference.log").read_text()
     assert "not published: predictor virtual_wall: joint4 τ̂ =" in log, output
+
+
+def test_supervisor_death_fades_feedback_then_ramps_gravity_out_on_the_wire(tmp_path):
+    from hw_core.can.emulator_server import read_wire_log
+    from hw_core.can.motor import openarm_v10_motors
+    from hw_core.can.protocol import SpecialCommand, decode_mit_command
+
+    body = PRESSING.format(stiffness=20.0).replace('publish_hz = 250.0', 'publish_hz = 250.0\nwire_log = "leader_wire.log"')
+    rig = make_rig(tmp_path, body, "orphan")
+    proc = start_rig(rig)
+    watch, leader = StatusWatch(rig), LeaderWatch(rig, RobotModel.load("body"))
+    try:
+        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert leader.wait(lambda s: pressing_into_the_wall(leader, s), 60), stop(proc)
+        leader_pid = child_pid(rig, "leader")
+        proc.kill()                                   # the supervisor dies (SIGKILL)
+        proc.wait(10)
+        killed_s = time.time()
+        assert wait_for(lambda: not os.path.exists(f"/proc/{leader_pid}"), 15), "arm_can did not exit"
+    finally:
+        watch.close()
+        leader.close()
+        stop(proc)
+    motors = {m.send_id: m for m in openarm_v10_motors()}
+    frames = [(t, f) for t, f in read_wire_log(rig["out"] / "leader_wire.log") if t > killed_s - 0.05]
+    def special(f):  # enable / disable / zero / clear: FF×7 then the command byte
+        return f.data[:7] == b"\xff" * 7
+
+    disables = {f.arbitration_id for _, f in frames if special(f) and f.data[7] == SpecialCommand.DISABLE}
+    mit = [(t, f.arbitration_id, decode_mit_command(f, motors[f.arbitration_id].motor_type).t)
+           for t, f in frames if f.arbitration_id in motors and not special(f)]
+    by_motor = {i: [(t, tau) for t, j, tau in mit if j == i] for i in motors}
+    for send_id, series in by_motor.items():
+        times = [t for t, _ in series]
+        torques = [tau for _, tau in series]
+        # The leader kept its loop going through the fade (0.2 s) and the ramp (0.5 s) …
+        assert times[-1] - killed_s > 0.6, (motors[send_id].name, times[-1] - killed_s)
+        # … without a step the hand would feel, down to no torque at all …
+        assert max(abs(b - a) for a, b in zip(torques, torques[1:])) < 0.3, motors[send_id].name
+        assert abs(torques[-1]) < 0.1, (motors[send_id].name, torques[-1])
+    # … while holding gravity compensation during the fade: the joint that carries the most
+    # gravity still has most of its torque 0.15 s after the supervisor died.
+    heaviest = max(by_motor, key=lambda i: abs(by_motor[i][0][1]))
+    at_kill = by_motor[heaviest][0][1]
+    during_fade = next(tau for t, tau in by_motor[heaviest] if t > killed_s + 0.15)
+    assert abs(during_fade) > 0.5 * abs(at_kill), (at_kill, during_fade)
+    assert disables == set(motors)                    # and then every motor was disabled

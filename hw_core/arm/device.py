@@ -9,6 +9,7 @@ joint-space contact wall).
 from __future__ import annotations
 
 from contextlib import contextmanager
+from pathlib import Path
 from dataclasses import dataclass
 from typing import Iterator
 
@@ -100,15 +101,16 @@ class FaultDrill:
 
 
 @contextmanager
-def open_arm(role: str, arm: ArmSection, mount: str) -> Iterator[Arm]:
+def open_arm(role: str, arm: ArmSection, mount: str, run_dir=None) -> Iterator[Arm]:
     """The arm's motor bus (and, emulated, its emulator and plant). Every motor is disabled
-    when the block ends."""
+    when the block ends. An emulated arm with `wire_log` set writes every frame the host sends
+    to that candump file (under `run_dir`)."""
     if arm.device == "real":
         with MotorBus(bus_config(arm), arm_config(arm)) as motors:
             yield Arm(motors)
         return
     from hw_core.can.emulator import ArmEmulator
-    from hw_core.can.emulator_server import InProcessArmBus
+    from hw_core.can.emulator_server import InProcessArmBus, WireLog
 
     plant = emulated_plant(role, arm, mount)
     actual_types = {}
@@ -117,7 +119,12 @@ def open_arm(role: str, arm: ArmSection, mount: str) -> Iterator[Arm]:
         actual_types[arm.fault.motor] = wrong_type_of(configured[arm.fault.motor])
     # Motor law at 1 kHz: the plant's own substep, stable for OpenArm's gains.
     emulator = ArmEmulator(plant, substep_s=0.001, actual_types=actual_types)
-    emulated = InProcessArmBus(emulator)
+    wire_log = None
+    if arm.wire_log:
+        path = Path(run_dir or ".") / arm.wire_log
+        path.parent.mkdir(parents=True, exist_ok=True)
+        wire_log = WireLog(path, channel=role)
+    emulated = InProcessArmBus(emulator, wire_log=wire_log)
     try:
         with MotorBus(BusConfig(interface="virtual", channel="in-process-arm"), arm_config(arm),
                       bus=emulated) as motors:

@@ -2,8 +2,8 @@
 
 The rig runs the real `leader` (arm_can, emulated arm, CAN loop at its configured rate,
 publishing every cycle for the bench) and `haptics` processes under the supervisor; this
-bench stands in for inference and publishes a Prediction each world step whose τ̂ on joint4
-toggles by ±`step_nm` every 0.5 s. From leader/state (one per CAN cycle) it measures:
+bench stands in for inference and answers each world step's Tick with a Prediction (of that
+step, as inference does) whose τ̂ on joint4 toggles by ±`step_nm` every 0.5 s. From leader/state (one per CAN cycle) it measures:
 - CAN loop rate and jitter (cycle-to-cycle stamp intervals);
 - latency: from a Prediction's publish stamp to the first CAN cycle whose wire torque moved
   by more than 20 % of the expected change (prediction → haptics → arm_can → frame);
@@ -49,6 +49,7 @@ def _run_filter(filter_kind: str, duration_s: float, step_nm: float) -> dict:
             states = transport.subscriber(topics.LEADER_STATE, keep_all=True)
             status = transport.subscriber(topics.SUPERVISOR_STATUS)
             pub = transport.publisher(topics.WORLD_PREDICTION)
+            ticks = transport.subscriber(topics.WORLD_TICK, keep_all=True)
             deadline = mono_s() + 60
             while mono_s() < deadline:  # wait for the rig to be up
                 s = status.latest()
@@ -61,25 +62,24 @@ def _run_filter(filter_kind: str, duration_s: float, step_nm: float) -> dict:
             collected, toggles = [], []   # leader states; (stamp_ns, sign) of each toggle
             q = np.zeros(8)
             k, sign = 0, 1.0
+            ticks.drain()
             start = mono_s()
-            next_step = start
             while mono_s() - start < duration_s:
                 for s in states.drain():
                     collected.append(s)
                     q = np.array(s.q)
-                now = mono_s()
-                if now >= next_step:
+                due = ticks.drain()
+                if due:
                     if k % 5 == 0:
                         sign = -sign
                     tau_hat = model.gravity(q)
                     tau_hat[JOINT] += sign * step_nm
-                    msg = pub.put(Prediction(step=k, frame_format="jpeg", width=1, height=1,
+                    msg = pub.put(Prediction(step=due[-1].step, frame_format="jpeg", width=1, height=1,
                                              frame=b"\xff", tau_hat=tau_hat, action=q,
                                              latency_ms=0.0, predictor="bench", model_id="bench"))
                     if k % 5 == 0:
                         toggles.append((msg.header.stamp_ns, sign))
                     k += 1
-                    next_step += 0.1
                 time.sleep(0.0005)
             collected += states.drain()
         finally:

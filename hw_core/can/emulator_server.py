@@ -207,8 +207,10 @@ class InProcessArmBus:
     look, before its next command: late, whatever the machine's timing.
     """
 
-    def __init__(self, emulator: ArmEmulator, max_gap_s: float = 0.25, min_step_s: float = 0.001):
+    def __init__(self, emulator: ArmEmulator, max_gap_s: float = 0.25, min_step_s: float = 0.001,
+                 wire_log=None):
         self.channel_info = "in-process emulated arm"
+        self.wire_log = wire_log      # a WireLog: every frame on the bus (both ways), or None
         self.emulator = emulator
         self.max_gap_s = max_gap_s
         self.min_step_s = min_step_s  # the 8 frames of one cycle share one plant step
@@ -218,12 +220,17 @@ class InProcessArmBus:
 
     def send(self, frame: Frame, timeout: "float | None" = None, fd: "bool | None" = None) -> None:
         now = time.monotonic()
+        if self.wire_log is not None:
+            self.wire_log.write(frame)
         gap = now - self._last
         if gap >= self.min_step_s:
             self._last = now
             self.emulator.advance(min(gap, self.max_gap_s))
         replies, late = self.emulator.handle_with_lateness(frame)
         (self._late_replies if late else self._replies).extend(replies)
+        if self.wire_log is not None:  # the motors' answers are on the bus too
+            for reply in replies:
+                self.wire_log.write(reply)
 
     def recv(self, timeout_s: float) -> "Frame | None":
         if self._replies:
@@ -238,3 +245,39 @@ class InProcessArmBus:
     def shutdown(self) -> None:
         self._replies.clear()
         self._late_replies.clear()
+        if self.wire_log is not None:
+            self.wire_log.close()
+
+
+class WireLog:
+    """Frames as a candump log (`candump -L` format, which python-can's CanutilsLogReader and
+    can-utils' tools read): `(1700000000.123456) emulated 001#7FFF7FF000000800`, one line per
+    frame, wall-clock stamped, flushed every `flush_s` (and at close)."""
+
+    def __init__(self, path, channel: str = "emulated", flush_s: float = 0.05):
+        self._file = open(path, "a", buffering=1 << 16)
+        self.channel, self.flush_s = channel, flush_s
+        self._flushed = time.monotonic()
+
+    def write(self, frame: Frame) -> None:
+        self._file.write(f"({time.time():.6f}) {self.channel} {frame.arbitration_id:03X}#{frame.data.hex().upper()}\n")
+        now = time.monotonic()
+        if now - self._flushed >= self.flush_s:
+            self._flushed = now
+            self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.close()
+
+
+def read_wire_log(path) -> list[tuple[float, Frame]]:
+    """(wall-clock s, Frame) for every line of a candump log."""
+    out = []
+    for line in open(path):
+        if not line.endswith("\n"):  # a line still being written (the log of a running arm)
+            break
+        stamp, _, frame = line.split()
+        can_id, data = frame.split("#")
+        out.append((float(stamp.strip("()")), Frame(int(can_id, 16), bytes.fromhex(data))))
+    return out

@@ -13,7 +13,7 @@ import json
 from schemas import EpisodeEvent, Message, OperatorCommand, SchemaError
 
 EPISODE_COMMANDS = ("start", "stop", "success", "fail", "reset")
-OPERATOR_COMMANDS = ("estop", "release_estop", "feedback_on", "feedback_off")
+OPERATOR_COMMANDS = ("estop", "release_estop", "feedback_on", "feedback_off", "fault_clear")
 COMMANDS = EPISODE_COMMANDS + OPERATOR_COMMANDS
 MAX_BODY_BYTES = 4096  # a command is a few dozen bytes; anything larger is not from the page
 

@@ -60,6 +60,8 @@ def status_view(s: SystemStatus) -> dict:
         "latency_p50_ms": s.latency_p50_ms,
         "latency_p99_ms": s.latency_p99_ms,
         "feedback_enabled": s.feedback_enabled,
+        "fault": s.fault,
+        "arms_enable": s.arms_enable,
         "processes": [{"name": n, "alive": a, "restarts": r} for n, a, r in
                       zip(s.process_names, s.process_alive, s.process_restarts)],
     }
