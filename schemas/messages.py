@@ -6,6 +6,8 @@ Units: joint positions in rad, velocities in rad/s, torques in N·m, times in ns
 
 from __future__ import annotations
 
+import re
+
 from schemas.base import (
     Annotated, Bool, Bytes, Float, Floats, Int, ListOf, MAX_U63, Message, SchemaError, Str, message,
 )
@@ -20,6 +22,7 @@ DQ = Floats(N_JOINTS, -1000.0, 1000.0)
 TAU = Floats(N_JOINTS, -1000.0, 1000.0)
 NAME = Str(64)
 IMAGE_FORMATS = ("jpeg", "png")
+EPISODE_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
 MODES = ("STARTING", "RUN", "DEGRADED", "SAFE", "ESTOP")
 OPERATOR_ACTIONS = ("estop", "release_estop", "feedback_on", "feedback_off", "fault_clear")
 # A heartbeat's state: "fault" is an error that latches (a motor fault) until the operator clears it.
@@ -135,8 +138,15 @@ class SystemStatus(Message):
 @message("hw.EpisodeEvent", 1)
 class EpisodeEvent(Message):
     kind: Annotated[str, Str(16, ("start", "stop", "success", "fail", "reset"))]
+    # The episode's name ("" = the logger names it): it becomes a file name, so only letters,
+    # digits, '.', '_' and '-', not starting with '.' (no path can be smuggled in).
     episode: Annotated[str, Str(128)]
     note: Annotated[str, Str(1024)]
+
+    def validate(self):
+        if self.episode and not EPISODE_NAME.fullmatch(self.episode):
+            raise SchemaError(f"episode: {self.episode[:40]!r} is not a file name of letters, digits, "
+                              f"'.', '_' and '-' (not starting with '.')")
 
 
 @message("hw.OperatorCommand", 2)

@@ -44,6 +44,11 @@ def messages(cls):
                "process_names": st.lists(st.text(max_size=20), min_size=n, max_size=n),
                "process_alive": st.lists(st.booleans(), min_size=n, max_size=n),
                "process_restarts": st.lists(st.integers(0, 10**9), min_size=n, max_size=n)}))
+    if cls.__name__ == "EpisodeEvent":  # its name becomes a file name: a safe one, or ""
+        from schemas.messages import EPISODE_NAME
+
+        name = st.just("") | st.from_regex(EPISODE_NAME, fullmatch=True).filter(lambda n: len(n) <= 128)
+        return st.builds(cls, header=headers, **{**fields, "episode": name})
     if cls.__name__ == "ObjectState":  # 7 pose numbers per name, one value per value name
         pose = st.floats(-1e3, 1e3, allow_nan=False)
         return st.tuples(st.integers(0, 4), st.integers(0, 4)).flatmap(lambda nm: st.builds(

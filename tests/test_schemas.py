@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from schemas import (
-    CompressedImage, Header, JointState, Prediction, SchemaError, SystemStatus, TorqueCommand,
+    CompressedImage, EpisodeEvent, Header, JointState, Prediction, SchemaError, SystemStatus, TorqueCommand,
     decode_any,
 )
 from schemas.base import REGISTRY
@@ -147,3 +147,11 @@ def test_log_form_images_are_foxglove_compressed_images():
     assert frame_rec.topic == "/world/prediction/frame"
     assert frame_rec.schema_name == "foxglove.CompressedImage"
     assert json_rec.json_schema["properties"]["frame"]["contentEncoding"] == "base64"
+
+
+@pytest.mark.parametrize("name", ["../../etc/cron.d/x", "/tmp/evil", ".hidden", "a b", "ü", "x\x00y", "a/b"])
+def test_an_episode_name_cannot_smuggle_a_path(name):
+    # The logger writes <out>/<episode>.mcap: a name from the network must not leave <out>.
+    with pytest.raises(SchemaError, match="episode"):
+        EpisodeEvent(kind="start", episode=name, note="")
+    assert EpisodeEvent(kind="start", episode="demo_a-1.2", note="").episode == "demo_a-1.2"

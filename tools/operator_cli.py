@@ -12,7 +12,7 @@ import time
 from hw_core import topics
 from hw_core.config import ConfigError, load_task
 from hw_core.transport import Transport, TransportError
-from schemas import EpisodeEvent, OperatorCommand
+from schemas import EpisodeEvent, OperatorCommand, SchemaError
 
 RIG_WAIT_S = 5.0      # for the rig's first status
 CONFIRM_WAIT_S = 3.0  # for the rig to show that an order took effect
@@ -89,6 +89,11 @@ def cmd_fault(args) -> int:
 
 
 def cmd_episode(args) -> int:
+    try:
+        event = EpisodeEvent(kind=args.kind, episode=args.name or "", note=args.note or "")
+    except SchemaError as exc:
+        print(f"error: --name / --note: {exc}")
+        return 2
     connected = _connect(args.task)
     if isinstance(connected, int):
         return connected
@@ -100,7 +105,7 @@ def cmd_episode(args) -> int:
                   f"(is its logger running?)")
             return 1
         # Not repeated: an episode event is not idempotent.
-        pub.put(EpisodeEvent(kind=args.kind, episode=args.name or "", note=args.note or ""))
+        pub.put(event)
         print(f"sent episode {args.kind} to rig {cfg.transport.rig!r} (mode was {seen.mode})")
         return 0
     finally:
