@@ -112,11 +112,12 @@ episode = "{episode}"
     rig = popen(lab.exec("rig", [sys.executable, "-m", "tools.cli", "run", str(rig_cfg), "--out", str(out)]))
     inference = status = None
     try:
-        time.sleep(3.0)
-        inference = popen(lab.exec("inference", [sys.executable, "-m", "tools.cli", "serve", "inference",
-                                                 "--config", str(inf_cfg)]))
         status = Lines(popen(lab.exec("rig", [sys.executable, "-m", "tools.cli", "status", "--follow",
                                               "--timeout", "30", "--task", str(rig_cfg)])))
+        # The rig answers (its supervisor is up and listening) before the inference host dials in.
+        assert status.wait_for(lambda l: l.startswith(("STARTING", "SAFE", "RUN")), 90), status.seen[-5:]
+        inference = popen(lab.exec("inference", [sys.executable, "-m", "tools.cli", "serve", "inference",
+                                                 "--config", str(inf_cfg)]))
         assert status.wait_for(lambda l: l.startswith("RUN"), 90), status.seen[-5:]
 
         # Cut the inference host's cable: predictions stop (DEGRADED), its heartbeat goes late (SAFE).
@@ -145,7 +146,9 @@ except TransportError as exc:
     print("refused:", exc, flush=True)
     sys.exit(0)
 pubs = [t.publisher(x) for x in (topics.LEADER_TORQUE_CMD, topics.FOLLOWER_CMD, topics.WORLD_PREDICTION)]
-time.sleep(1.5)
+deadline = time.monotonic() + 3.0  # a route, if the rig lets one form (it should not)
+while time.monotonic() < deadline and not any(p.has_subscribers for p in pubs):
+    time.sleep(0.02)
 for k in range(30):
     pubs[0].put(TorqueCommand(tau=[9.0] * 8, step=k, feedback_on=True))
     pubs[1].put(JointCommand(q=[0.5] * 8))
@@ -166,6 +169,8 @@ t.close()
             else:
                 assert "connected and published" in result.stdout, result.stdout
             print(cfg.name, result.stdout.strip()[:200])
+        # What must not happen (an intruder's message logged) has no event to wait for: give
+        # the logger a second in which it would have recorded one.
         time.sleep(1.0)
     finally:
         for proc in (status.proc if status else None, inference, rig):

@@ -12,7 +12,6 @@ MCAP episode:
 
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -154,15 +153,25 @@ class Operator:
             events = watch.transport.publisher(topics.EPISODE_EVENT)
             commands = watch.transport.publisher(topics.OPERATOR_COMMAND)
             leader = watch.transport.subscriber(topics.LEADER_STATE)
+            predictions = watch.transport.subscriber(topics.WORLD_PREDICTION, keep_all=True)
             assert watch.wait_mode({"RUN"}, 60), "the rig never reached RUN"
-            assert wait_for(lambda: leader.latest() is not None, 30), "no leader state"
-            time.sleep(0.5)  # inference has the leader's pose by now
+            first = wait_for(leader.latest, 30)
+            assert first is not None, "no leader state"
+            # Inference has the leader's pose once a prediction is made for a command near it.
+            near = lambda p: np.abs(np.array(p.action) - np.array(first.q)).max() < 0.05  # noqa: E731
+            assert wait_for(lambda: any(near(p) for p in predictions.drain()), 30), "inference never took the leader's pose"
             events.put(EpisodeEvent(kind="reset", episode="", note="world back to its start"))
             if self.feedback_on:
-                time.sleep(2.0)
-                for _ in range(3):  # the supervisor reads every one; three in case one is early
+                # Two seconds of world steps after the reset (its transient is not to be felt),
+                # then feedback on, repeated until the supervisor shows it on.
+                after_reset = []
+                assert wait_for(lambda: after_reset.extend(predictions.drain()) or len(after_reset) >= 20, 30)
+
+                def feedback_is_on():
                     commands.put(OperatorCommand(action="feedback_on"))
-                    time.sleep(0.1)
+                    return watch.mode() is not None and watch.last.feedback_enabled
+
+                assert wait_for(feedback_is_on, 10), "the supervisor never switched feedback on"
         finally:
             watch.close()
 
