@@ -158,7 +158,7 @@ def run_arm(rt: ProcessRuntime, role: str, cfg, arm, model, device) -> None:
 
 def on_fault(rt: ProcessRuntime, gate: EnableGate, role: str, exc: MotorFault) -> None:
     gate.on_fault(str(exc))
-    rt.set_health("fault", f"{role}: {exc}")
+    rt.set_health("fault", str(exc))  # the supervisor names the process
     rt.heartbeat(force=True)
     rt.log.error("%s: %s; motors disabled until the operator clears the fault "
                  "(`hapticworld fault clear`)", role, exc)

@@ -196,3 +196,47 @@ def test_supervisor_death_fades_feedback_then_ramps_gravity_out_on_the_wire(tmp_
     during_fade = next(tau for t, tau in by_motor[heaviest] if t > killed_s + 0.15)
     assert abs(during_fade) > 0.5 * abs(at_kill), (at_kill, during_fade)
     assert disables == set(motors)                    # and then every motor was disabled
+
+
+def test_missed_deadlines_fade_feedback_off_the_wire_then_reach_safe(tmp_path):
+    rig, proc, watch, leader = pressing_rig(tmp_path, "misses")
+    modes = []
+    pid = None
+    try:
+        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert leader.wait(lambda s: pressing_into_the_wall(leader, s), 60), stop(proc)
+        pid = child_pid(rig, "inference")
+        transport = watch.transport
+        transport.on_message(topics.SUPERVISOR_STATUS, lambda s: modes.append((s.header.stamp_ns, s.mode)))
+        # Inference answers late, not never: stopped 250 ms in every 300 (its heartbeat stays
+        # within the hung limit), so deadlines are missed in a row.
+        def degraded_then_safe():
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(0.25)
+            os.kill(pid, signal.SIGCONT)
+            time.sleep(0.05)
+            seen = [m for _, m in modes]
+            return ("DEGRADED", "SAFE") in zip(seen, seen[1:])
+        assert wait_for(degraded_then_safe, 20, interval_s=0.0), modes[-10:]
+    finally:
+        if pid:
+            os.kill(pid, signal.SIGCONT)
+        output = stop(proc)
+        watch.close()
+        leader.close()
+    # The first DEGRADED spell that ended in SAFE (an on-time run of predictions may have
+    # brought RUN back before it).
+    degraded_ns = safe_ns = None
+    previous = None
+    for t, m in modes:
+        if m == "DEGRADED" and previous != "DEGRADED":
+            degraded_ns = t
+        if m == "SAFE" and previous == "DEGRADED":
+            safe_ns = t
+            break
+        previous = m
+    assert safe_ns is not None, modes[-20:]
+    assert (safe_ns - degraded_ns) / 1e9 >= 0.9                   # safe_after_degraded_s = 1 s
+    # From DEGRADED on, feedback fades off the wire within the fade (0.2 s) and stays off.
+    after = [s for s in leader.since(degraded_ns + 0.25e9) if s.header.stamp_ns < safe_ns]
+    assert after and max(leader.feedback(s) for s in after) < 0.05, output

@@ -48,6 +48,16 @@ def cmd_sim(args) -> int:
     return 0
 
 
+def cmd_faults(args) -> int:
+    import sys
+
+    from hw_core.bench.faults import print_fault_table, run_fault_table
+
+    rows = run_fault_table(args.only, progress=lambda line: print(line, file=sys.stderr, flush=True))
+    print_fault_table(rows, args.json)
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks: timing figures measured on this machine")
     bench = p.add_subparsers(dest="bench", required=True, metavar="BENCH")
@@ -74,6 +84,10 @@ def register(sub) -> None:
     mod.add_argument("--tiny-only", action="store_true", help="skip the iws config")
     mod.add_argument("--json", action="store_true", help="print one JSON object")
     mod.set_defaults(func=cmd_model)
+    flt = bench.add_parser("faults", help="each fault against the emulated rig: time to safe on the wire, loss, recovery")
+    flt.add_argument("--only", action="append", metavar="FAULT", help='one fault by name, e.g. "SIGKILL haptics" (repeatable)')
+    flt.add_argument("--json", action="store_true", help="print one JSON object")
+    flt.set_defaults(func=cmd_faults)
     lat = bench.add_parser("latency", help="leader command → torque on the wire, inference local and remote (netns)")
     lat.add_argument("--duration", type=float, default=15.0, metavar="S")
     lat.add_argument("--local-only", action="store_true", help="skip the two-host run (needs root for ip netns)")

@@ -50,18 +50,23 @@ class LeaderWire:
     def joint(self, i: int) -> list[tuple[float, MitCommand, float | None]]:
         return [(t, cmd, fb) for t, j, cmd, fb in self.commands if j == i]
 
-    def feedback_gone_at(self, after_s: float, below_nm: float = 0.05) -> float | None:
-        """The first time after `after_s` from which every MIT frame carries less than
-        `below_nm` of feedback (on every joint), or None if it never settles there."""
+    def feedback_gone_at(self, after_s: float, until_s: float, below_nm: float = 0.05) -> float | None:
+        """The first time after `after_s` from which every MIT frame up to `until_s` carries
+        less than `below_nm` of feedback (on every joint), or None if it never settles there."""
         gone = None
         for t, _, _, fb in self.commands:
-            if t <= after_s or fb is None:
+            if t <= after_s or t > until_s or fb is None:
                 continue
             if abs(fb) >= below_nm:
                 gone = None
             elif gone is None:
                 gone = t
         return gone
+
+    def feedback_before(self, at_s: float, span_s: float) -> float:
+        """The largest feedback (N·m, any joint) on the wire in the `span_s` before `at_s`."""
+        return max((float(abs(fb)) for t, _, _, fb in self.commands if at_s - span_s <= t < at_s and fb is not None),
+                   default=0.0)
 
     def last_frame_at(self) -> float | None:
         return self.commands[-1][0] if self.commands else None

@@ -262,7 +262,8 @@ class WireLog:
     def write(self, frame: Frame) -> None:
         self._file.write(f"({time.time():.6f}) {self.channel} {frame.arbitration_id:03X}#{frame.data.hex().upper()}\n")
         now = time.monotonic()
-        if now - self._flushed >= self.flush_s:
+        # Special frames (enable, disable, …) are rare and often the last for a while: out at once.
+        if now - self._flushed >= self.flush_s or frame.data[:7] == b"\xff" * 7:
             self._flushed = now
             self._file.flush()
 
