@@ -368,26 +368,56 @@ def test_a_hung_inference_shows_degraded_then_safe(rig, browser):
     assert wait_for(lambda: banner(browser) == "RUN", 45), banner(browser)  # a loaded machine may restart a process first
 
 
-def test_foxglove_live_advertises_the_recorded_channels():
-    websockets = pytest.importorskip("websockets.sync.client")
+def test_foxglove_live_streams_frames_and_torques_to_a_websocket_client():
+    """A Foxglove WebSocket client (the `websockets` package of the test extra) sees the
+    recorded channels advertised, subscribes, and receives the predicted frame and the torque
+    command as Foxglove message data (opcode 1: subscription id, log time, payload)."""
+    from websockets.sync.client import connect
     from hw_core.viewer.foxglove_live import FoxgloveLive
     from schemas import Prediction, TorqueCommand
 
-    port = free_port()
-    fox = FoxgloveLive("127.0.0.1", port)
-    try:
+    def send_both(fox):
         fox.send("world/prediction", Prediction(
             step=1, frame_format="jpeg", width=8, height=8, frame=b"\xff\xd8", tau_hat=[0.0] * 8,
             action=[0.0] * 8, latency_ms=1.0, predictor="replay", model_id="test"))
         fox.send("leader/torque_cmd", TorqueCommand(tau=[0.1] * 8, step=1, feedback_on=True))
-        with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+
+    port = free_port()
+    fox = FoxgloveLive("127.0.0.1", port)
+    try:
+        send_both(fox)  # creates the channels, which the server then advertises
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
             advertised = {}
             while len(advertised) < 3:
-                message = json.loads(ws.recv(timeout=5))
-                if message.get("op") == "advertise":
-                    advertised.update({c["topic"]: c["schemaName"] for c in message["channels"]})
+                message = ws.recv(timeout=5)
+                if isinstance(message, str) and json.loads(message).get("op") == "advertise":
+                    advertised.update({c["topic"]: c for c in json.loads(message)["channels"]})
+            topic_of_subscription = {n: topic for n, topic in enumerate(sorted(advertised))}
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": n, "channelId": advertised[topic]["id"]}
+                for n, topic in topic_of_subscription.items()]}))
+            received = {}
+            # Only messages logged after the subscription reach the client: log again until
+            # each channel has delivered one (bounded by the attempts, not by a clock).
+            for _ in range(200):
+                send_both(fox)
+                try:
+                    message = ws.recv(timeout=0.5)
+                except TimeoutError:
+                    continue
+                if isinstance(message, bytes) and message[0] == 1:
+                    subscription = int.from_bytes(message[1:5], "little")
+                    received[topic_of_subscription[subscription]] = message[13:]
+                if len(received) == 3:
+                    break
     finally:
         fox.close()
-    assert advertised == {"/world/prediction": "hw.Prediction",
-                          "/world/prediction/frame": "foxglove.CompressedImage",
-                          "/leader/torque_cmd": "hw.TorqueCommand"}
+    assert {t: c["schemaName"] for t, c in advertised.items()} == {
+        "/world/prediction": "hw.Prediction",
+        "/world/prediction/frame": "foxglove.CompressedImage",
+        "/leader/torque_cmd": "hw.TorqueCommand"}
+    assert set(received) == set(advertised), sorted(received)
+    frame = json.loads(received["/world/prediction/frame"])
+    assert frame["format"] == "jpeg" and frame["data"]
+    torque = json.loads(received["/leader/torque_cmd"])
+    assert torque["tau"] == [0.1] * 8 and torque["feedback_on"] is True
