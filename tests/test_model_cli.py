@@ -76,6 +76,97 @@ def test_train_both_stages_resume_and_eval(workspace, capsys):
     assert "torque RMSE" in table and "frame PSNR at 50 steps" in table
 
 
+@pytest.fixture(scope="module")
+def trained_model(workspace):
+    """A micro model trained for a few steps on the workspace's play episodes."""
+    root, data, config = workspace
+    out = root / "trained"
+    common = ["--config", str(config), "--data", str(data), "--out", str(out), "--cache-dir", str(root / "cache")]
+    assert run(["train", "autoencoder", *common, "--steps", "2"]) == 0
+    assert run(["train", "dynamics", *common, "--steps", "2"]) == 0
+    return out / "model.pt"
+
+
+def eval_json(capsys, *argv) -> dict:
+    capsys.readouterr()
+    assert run(["eval", *argv, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_eval_scores_every_episode_the_model_was_not_trained_on(workspace, trained_model, tmp_path, capsys):
+    import shutil
+
+    from hw_core.model.dataset import PlayDataset
+    root, data, _ = workspace
+    cache = ["--cache-dir", str(root / "cache"), "--out", str(tmp_path / "eval")]
+    cfg = micro_config()
+    split = PlayDataset.from_directory(data, cfg.data, cfg.image_size, root / "cache")
+
+    # Its own training folder: only the episodes outside its training split.
+    result = eval_json(capsys, str(data), "--model", str(trained_model), *cache)
+    assert result["episode_names"] == split.val_names and result["episodes"] == len(split.val_names)
+
+    # A folder of fresh held-out episodes is scored whole, whatever their names hash to.
+    fresh = write_play_directory(tmp_path / "fresh", count=4, seconds=2.0)
+    result = eval_json(capsys, str(fresh), "--model", str(trained_model), *cache)
+    assert result["episode_names"] == [f"play_{i:02d}.mcap" for i in range(4)]
+    assert "trained on none of them" in result["episode_choice"]
+
+    # A training episode copied in under another name is recognised by its content and left out.
+    shutil.copy(data / split.train_names[0], fresh / "copied.mcap")
+    result = eval_json(capsys, str(fresh), "--model", str(trained_model), *cache)
+    assert "copied.mcap" not in result["episode_names"] and len(result["episode_names"]) == 4
+    assert "1 of the folder's 5 were in its training set" in result["episode_choice"]
+
+    # The readable report lists the episodes it scored.
+    capsys.readouterr()
+    assert run(["eval", str(fresh), "--model", str(trained_model), *cache]) == 0
+    assert "play_00.mcap, play_01.mcap, play_02.mcap, play_03.mcap" in capsys.readouterr().out
+
+
+def test_eval_without_a_model_file_knows_only_its_fingerprint(workspace, trained_model, tmp_path, capsys):
+    """A model file written before models listed their training episodes: its own training
+    folder gives its validation split, any other folder is scored whole."""
+    from hw_core.model.dataset import PlayDataset
+    from hw_core.model.world_model import read_checkpoint
+    root, data, _ = workspace
+    old = tmp_path / "old.pt"
+    payload = read_checkpoint(trained_model)
+    del payload["training_episodes"]
+    torch.save(payload, old)
+    cache = ["--cache-dir", str(root / "cache"), "--out", str(tmp_path / "eval")]
+    cfg = micro_config()
+    split = PlayDataset.from_directory(data, cfg.data, cfg.image_size, root / "cache")
+    result = eval_json(capsys, str(data), "--model", str(old), *cache)
+    assert result["episode_names"] == split.val_names
+    assert "validation split of the model's own training data" in result["episode_choice"]
+    fresh = write_play_directory(tmp_path / "fresh", count=2, seconds=2.0)
+    result = eval_json(capsys, str(fresh), "--model", str(old), *cache)
+    assert result["episode_names"] == ["play_00.mcap", "play_01.mcap"]
+
+
+def test_eval_without_model_picks_the_shipped_model_of_the_episodes_task(workspace, trained_model, tmp_path,
+                                                                          capsys, monkeypatch):
+    import shutil
+    root, _, _ = workspace
+    models = tmp_path / "models"
+    (models / "micro").mkdir(parents=True)
+    shutil.copy(trained_model, models / "micro" / "model.pt")
+    (models / "micro" / "README.md").write_text("# micro\n\n| | |\n|---|---|\n| tasks | `test`, `other` |\n")
+    (models / "card_only").mkdir()
+    (models / "card_only" / "README.md").write_text("| tasks | `test` |\n")  # no model.pt: not shipped
+    monkeypatch.setattr(evaluate_module, "MODELS", models)
+    fresh = write_play_directory(tmp_path / "fresh", count=2, seconds=2.0)  # metadata task "test"
+    result = eval_json(capsys, str(fresh), "--cache-dir", str(root / "cache"), "--out", str(tmp_path / "eval"))
+    assert result["model"] == str(models / "micro" / "model.pt")
+    assert result["model_choice"] == "the shipped model of task 'test' (models/micro)"
+
+    capsys.readouterr()
+    assert run(["eval", str(fresh), "--cache-dir", str(root / "cache"), "--out", str(tmp_path / "eval")]) == 0
+    captured = capsys.readouterr()
+    assert "the shipped model of task 'test' (models/micro)" in captured.out + captured.err
+
+
 def test_errors_name_what_to_fix(workspace, tmp_path, capsys, monkeypatch):
     root, data, config = workspace
     empty = tmp_path / "empty"
@@ -100,11 +191,11 @@ def test_errors_name_what_to_fix(workspace, tmp_path, capsys, monkeypatch):
     assert run(["train", "dynamics", "--data", str(data), "--init", str(ae.parent / "model.pt"),
                 "--final-lr-fraction", "0", "--cache-dir", str(root / "cache")]) == 2
     assert "--final-lr-fraction 0.0: must lie in (0, 1]" in capsys.readouterr().err
-    # eval without --model falls back to the shipped model, and says how to make it if missing.
-    monkeypatch.setattr(evaluate_module, "DEFAULT_MODEL", tmp_path / "models" / "tiny" / "model.pt")
+    # eval without --model and no shipped model for the episodes' task ("test") says what to pass.
+    monkeypatch.setattr(evaluate_module, "MODELS", tmp_path / "models")
     assert run(["eval", str(data), "--cache-dir", str(root / "cache")]) == 2
     err = capsys.readouterr().err
-    assert "models/tiny/model.pt does not exist" in err and "hapticworld train" in err
+    assert "no shipped model is trained on task 'test'" in err and "pass --model M" in err
 
 
 def test_commands_only_baseline_learns_the_servo_torque(workspace, tmp_path, capsys):
@@ -129,3 +220,17 @@ def test_commands_only_baseline_learns_the_servo_torque(workspace, tmp_path, cap
 
     assert run(["baseline", *common, "--history", "0"]) == 2
     assert "--history 0" in capsys.readouterr().err
+
+
+def test_the_shipped_cards_name_their_tasks():
+    from hw_core.model.shipped import NoShippedModel, card_tasks, shipped_model_for
+
+    assert card_tasks("| file | x |\n| tasks | `wipe`, `box_pivot` |\n") == ("wipe", "box_pivot")
+    assert card_tasks("no table") == ()
+    assert shipped_model_for({"wipe"}).name == "tiny"  # models/tiny/README.md
+    for tasks, named in (({"kettlebell"}, "no shipped model is trained on task 'kettlebell'"),
+                         ({"wipe", "kettlebell"}, "several tasks (kettlebell, wipe)"),
+                         (set(), "names no task")):
+        with pytest.raises(NoShippedModel, match="--model") as caught:
+            shipped_model_for(tasks)
+        assert named in str(caught.value)

@@ -3,7 +3,7 @@
     hapticworld train autoencoder --config tiny --data DIR [--out DIR] [--steps N] [--resume CKPT]
     hapticworld train dynamics    --config tiny --data DIR [--autoencoder CKPT] [--no-torque-head]
     hapticworld train dynamics    --data DIR --init models/tiny/model.pt     (fine-tune a model)
-    hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes val|all]
+    hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes held-out|val|all]
     hapticworld baseline --data TRAIN_DIR --eval DIR [--history 8] [--json]   (commands-only torque)
 
 Several GPUs (or CPU processes): `torchrun --nproc-per-node N -m tools.cli train dynamics …`.
@@ -94,11 +94,15 @@ def register(sub) -> None:
 
     ev = sub.add_parser("eval", help="torque RMSE and open-loop frame PSNR of a world model on held-out episodes")
     ev.add_argument("data", type=Path, metavar="DIR", help="folder of play episodes (*.mcap)")
-    ev.add_argument("--model", type=Path, metavar="M", help="model file (default models/tiny/model.pt)")
+    ev.add_argument("--model", type=Path, metavar="M",
+                    help="model file (default: the shipped model, models/<name>/, whose card lists the "
+                         "task named in the episodes' metadata)")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     ev.add_argument("--out", type=Path, metavar="DIR", help="where plots go (default runs/eval)")
-    ev.add_argument("--episodes", choices=("val", "all"), default="val",
-                    help="the held-out split of DIR (default) or every episode in it")
+    ev.add_argument("--episodes", choices=("held-out", "val", "all"), default="held-out",
+                    help="held-out (default): every episode of DIR the model was not trained on (for a "
+                         "model file that does not list them: DIR's validation split if DIR is its "
+                         "training data, else all of DIR); val: DIR's validation split; all: every episode")
     ev.add_argument("--segment", type=int, metavar="N", help="open-loop rollout length (default 50)")
     ev.add_argument("--max-episodes", type=int, metavar="N")
     ev.add_argument("--cache-dir", type=Path, metavar="DIR")

@@ -77,6 +77,23 @@ def data_fingerprint(paths: list[Path], data_dir: Path, data_cfg: DataConfig, im
     return digest.hexdigest()[:32]
 
 
+def episode_digest(path: Path) -> str:
+    """An episode file's identity whatever its folder or name: a hash of its bytes. A model
+    records those of its training episodes, so that `eval` never scores one of them."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]
+
+
+def episode_digests(data_dir: Path | str, names: list[str] | None = None) -> dict[str, str]:
+    """{episode name: episode_digest} of the episodes of `data_dir` (only `names` if given)."""
+    data_dir = Path(data_dir)
+    paths = {episode_name(path, data_dir): path for path in list_episodes(data_dir)}
+    return {name: episode_digest(paths[name]) for name in (names if names is not None else paths)}
+
+
 def is_validation(name: str, val_fraction: float) -> bool:
     """Fixed by the name: the first 8 hex digits of its SHA-1 as a number in [0, 1)."""
     return int(hashlib.sha1(name.encode()).hexdigest()[:8], 16) / 16**8 < val_fraction

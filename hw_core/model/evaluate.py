@@ -1,6 +1,13 @@
 """Evaluation on held-out episodes: torque error and open-loop frame error.
 
-    hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes val|all]
+    hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes held-out|val|all]
+
+Which episodes are scored (`--episodes`, default held-out): `held-out` is every episode of DIR
+the model was not trained on. A model file lists the episodes it was trained on (by content);
+one written before models did is known only by its data fingerprint: when DIR is exactly its
+training data, its validation split is scored, otherwise all of DIR. `val` is DIR's validation
+split (chosen from the episodes' names), `all` every episode. The result names the episodes
+scored. Without a model file, the shipped model of the episodes' task is used (hw_core.model.shipped).
 
 Every held-out episode is cut into open-loop rollouts of `segment` steps (default 50, the
 longest horizon): each starts from the W-1 recorded frames before it and is then driven only
@@ -26,12 +33,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hw_core.model.dataset import DatasetError, PlayDataset
+from hw_core.data.episode_reader import EpisodeReadError, read_episode
+from hw_core.model.dataset import DatasetError, PlayDataset, episode_digests, list_episodes
 from hw_core.model.rollout import WorldModelRunner
 from hw_core.model.world_model import ModelFileError, load_world_model
+from hw_core.model.shipped import NoShippedModel, shipped_model_for
 from hw_core.paths import MODELS
 
-DEFAULT_MODEL = MODELS / "tiny" / "model.pt"
+EPISODE_CHOICES = ("held-out", "val", "all")
 HORIZONS = (1, 10, 50)
 JOINT_NAMES = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6", "joint7", "gripper")
 MIN_PEAK_NM = 0.01
@@ -47,28 +56,70 @@ def psnr(predicted: np.ndarray, target: np.ndarray) -> float:
     return float("inf") if mse == 0 else float(10 * math.log10(255.0 ** 2 / mse))
 
 
-def load_model_for_eval(model_path: Path | str | None):
-    path = Path(model_path) if model_path is not None else DEFAULT_MODEL
-    hint = ("the shipped model is not there yet; train one: hapticworld train autoencoder --config tiny "
-            "--data DIR, then hapticworld train dynamics --config tiny --data DIR, and pass "
-            "--model runs/model/tiny/model.pt") if model_path is None else ""
-    return path, load_world_model(path, hint=hint)
+def episode_tasks(data_dir: Path | str) -> set[str]:
+    """The tasks the episodes of `data_dir` come from (their metadata's "task")."""
+    tasks = set()
+    for path in list_episodes(data_dir):
+        try:
+            task = read_episode(path).metadata.get("task")
+        except EpisodeReadError as exc:
+            raise DatasetError(str(exc)) from None
+        if task:
+            tasks.add(task)
+    return tasks
 
 
-def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, episodes: str = "val",
+def pick_model(data_dir: Path | str, model_path: Path | str | None) -> tuple[Path, str]:
+    """(the model file, how it was chosen): the given one, or the shipped model of the task
+    the episodes come from."""
+    if model_path is not None:
+        return Path(model_path), "given"
+    tasks = episode_tasks(data_dir)
+    try:
+        shipped = shipped_model_for(tasks, MODELS)
+    except NoShippedModel as exc:
+        raise EvaluationError(f"{data_dir}: {exc}") from None
+    return shipped.path, f"the shipped model of task {next(iter(tasks))!r} (models/{shipped.name})"
+
+
+def choose_episodes(dataset: PlayDataset, model, data_dir: Path | str, episodes: str) -> tuple[list[str], str]:
+    """(the episode names to score, why those): see the module's docstring."""
+    if episodes == "all":
+        return list(dataset.names), "every episode of the folder (--episodes all)"
+    if episodes == "val":
+        return list(dataset.val_names), "the folder's validation split (--episodes val)"
+    if model.training_episodes:
+        trained = set(model.training_episodes)
+        digests = episode_digests(data_dir, dataset.names)
+        names = [n for n in dataset.names if digests[n] not in trained]
+        skipped = len(dataset.names) - len(names)
+        return names, (f"every episode the model was not trained on ({skipped} of the folder's "
+                       f"{len(dataset.names)} were in its training set)" if skipped else
+                       "every episode of the folder (the model was trained on none of them)")
+    if model.data_fingerprint == dataset.fingerprint:
+        return list(dataset.val_names), "the validation split of the model's own training data"
+    return list(dataset.names), ("every episode of the folder (it is not the model's training data; this "
+                                 "model file does not list its training episodes)")
+
+
+def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, episodes: str = "held-out",
              horizons: tuple[int, ...] = HORIZONS, segment: int | None = None,
              out_dir: Path | str | None = None, cache_dir: Path | str | None = None,
              max_episodes: int | None = None, log=None) -> dict:
     """Run the evaluation; returns the figures as a JSON-ready dict (and writes the plot)."""
-    if episodes not in ("val", "all"):
-        raise EvaluationError(f"--episodes {episodes!r}: use val or all")
-    path, model = load_model_for_eval(model_path)
+    if episodes not in EPISODE_CHOICES:
+        raise EvaluationError(f"--episodes {episodes!r}: use {', '.join(EPISODE_CHOICES)}")
+    path, model_choice = pick_model(data_dir, model_path)
+    model = load_world_model(path)
+    if log and model_path is None:
+        log(f"model: {path}, {model_choice}")
     cfg = model.cfg
     dataset = PlayDataset.from_directory(data_dir, cfg.data, cfg.image_size, cache_dir)
-    names = dataset.val_names if episodes == "val" else dataset.names
+    names, why = choose_episodes(dataset, model, data_dir, episodes)
     if not names:
-        raise EvaluationError(f"{data_dir}: no held-out episodes ({len(dataset.names)} episode(s), all in "
-                              f"the training split); add episodes or use --episodes all")
+        raise EvaluationError(f"{data_dir}: nothing to score with {why}: {len(dataset.names)} episode(s), "
+                              f"all of them trained on or in the training split; evaluate episodes the "
+                              f"model has not seen (or --episodes all)")
     if max_episodes:
         names = names[:max_episodes]
     context = cfg.window - 1
@@ -110,12 +161,15 @@ def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, epis
 
     result = {
         "model": str(path),
+        "model_choice": model_choice,
         "model_config": cfg.name,
         "model_step": model.step,
         "torque_head": has_torque,
         "data_matches_training": model.data_fingerprint == dataset.fingerprint,
         "episodes": len(names),
         "episode_split": episodes,
+        "episode_choice": why,
+        "episode_names": list(names),
         "rollout_segment_steps": segment,
         "steps_predicted": int(sum((~np.isnan(p[:, 0])).sum() for _, p in torque_series)),
         "psnr_db": {str(h): (float(np.mean(v)) if v else None) for h, v in psnr_at.items()},
@@ -186,8 +240,10 @@ def plot_torques(name: str, measured: np.ndarray, predicted: np.ndarray, rate_hz
 def format_report(result: dict) -> str:
     """The readable table `hapticworld eval` prints."""
     lines = [f"world model {result['model']} ({result['model_config']}, step {result['model_step']})",
-             f"  held-out episodes      {result['episodes']} ({result['episode_split']}), "
-             f"open-loop rollouts of {result['rollout_segment_steps']} steps"]
+             f"  model                  {result['model_choice']}",
+             f"  episodes scored        {result['episodes']}: {result['episode_choice']}, "
+             f"open-loop rollouts of {result['rollout_segment_steps']} steps",
+             f"                         {', '.join(result['episode_names'])}"]
     if not result["data_matches_training"]:
         lines.append("  note: this data differs from the model's training data (fingerprint)")
     if "torque_rmse_nm" in result:
@@ -210,5 +266,5 @@ def format_report(result: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["DEFAULT_MODEL", "DatasetError", "EvaluationError", "ModelFileError", "evaluate", "format_report", "psnr",
+__all__ = ["EPISODE_CHOICES", "DatasetError", "EvaluationError", "ModelFileError", "evaluate", "format_report", "psnr",
            "torque_figures"]

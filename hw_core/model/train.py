@@ -36,7 +36,7 @@ import torch.nn.functional as F
 from torch.nn.parallel import DistributedDataParallel
 
 from hw_core.model.config import DynamicsConfig, ModelConfig, TrainConfig
-from hw_core.model.dataset import PlayDataset, frames_to_tensor_layout
+from hw_core.model.dataset import PlayDataset, episode_digests, frames_to_tensor_layout
 from hw_core.model.dynamics import command_features
 from hw_core.model.progress import ProgressBar, plot_learning_curves
 from hw_core.model.schedule import NoiseSchedule
@@ -430,6 +430,9 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
     else:
         model.norm.set(dataset.normalisation().as_dict())
     model.data_fingerprint = dataset.fingerprint
+    earlier = [payload.get("training_episodes", []) for payload in (resume_payload, init_payload) if payload]
+    model.training_episodes = sorted(set().union(*earlier,
+                                                 episode_digests(data_dir, dataset.train_names).values()))
     model.to(ctx.device)
     seed = cfg.seed + 1000 * ctx.rank + 7919 * (int(resume_payload["step"]) if resume_payload else 0)
     torch.manual_seed(seed)  # per-rank noise; the weights are already built

@@ -68,6 +68,9 @@ class WorldModel(nn.Module):
         self.register_buffer("initial_latents", torch.zeros(context, channels, size, size))
         self.register_buffer("initial_actions", torch.zeros(context, N_JOINTS))  # raw q, rad
         self.data_fingerprint = ""
+        # episode_digest of every episode the model was trained on (its runs' training splits);
+        # empty for a model file written before models recorded them.
+        self.training_episodes: list[str] = []
         self.step = 0
 
     @property
@@ -93,6 +96,7 @@ def model_payload(model: WorldModel) -> dict:
             "state_dict": model.state_dict(),
             "normalisation": model.norm.as_dict(),
             "data_fingerprint": model.data_fingerprint,
+            "training_episodes": list(model.training_episodes),
             "step": model.step}
 
 
@@ -123,6 +127,7 @@ def world_model_from_payload(payload: dict) -> WorldModel:
     model = WorldModel(ModelConfig.from_dict(payload["config"]))
     model.load_state_dict(payload["state_dict"])
     model.data_fingerprint = payload.get("data_fingerprint", "")
+    model.training_episodes = list(payload.get("training_episodes", []))
     model.step = int(payload.get("step", 0))
     return model.eval()
 
