@@ -165,8 +165,8 @@ class HapticsConfig:
     rate_limit_nm_per_s: float = 60.0
     fade_s: float = 0.2
     lowpass_cutoff_hz: float = 6.0
-    kalman_process_var: float = 50.0
-    kalman_measurement_var: float = 0.2
+    kalman_process_var: float = 1000.0
+    kalman_measurement_var: float = 0.01
     # What is rendered: world/prediction's τ̂ (phase 2), or follower/state's measured τ (phase 1).
     source: str = "prediction"
 

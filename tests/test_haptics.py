@@ -164,3 +164,36 @@ def test_a_target_expires_one_step_plus_the_staleness_limit_after_it_came():
     r.on_prediction(1, gravity(q) - np.full(8, 1.0), q)               # the source is back
     back = [r.step(DT, True)[0] for _ in range(4)]
     assert 0.0 < back[0] < 1.0 and back == sorted(back)               # fading in, not a step
+
+
+def test_the_world_torque_falls_at_the_rate_limit_but_a_safety_fade_does_not_wait():
+    r = renderer(rate=10.0, fade=0.05)
+    q = np.zeros(8)
+    r.on_prediction(0, gravity(q) - np.full(8, 1.0), q)
+    run(r, 1.0)                                        # settled at 1 N·m
+    r.on_prediction(1, gravity(q), q)                  # the world lets go: target 0
+    out = [r.step(DT, True)[0] for _ in range(10)]
+    assert all(a - b <= 10.0 * DT + 1e-12 for a, b in zip([1.0] + out, out))  # falls at 10 N·m/s
+    r.on_prediction(2, gravity(q) - np.full(8, 1.0), q)
+    run(r, 1.0)
+    assert np.all(run(r, 0.06, allowed=False) == 0)    # feedback off: gone within the 0.05 s fade
+
+
+# ---------------------------------------------------------------------------- tuning
+from hw_core.haptics.tuning import step_figures, step_response, tracking_rmse, tune_kalman  # noqa: E402
+
+
+def test_a_tuned_kalman_follows_a_ramp_ahead_of_a_lowpass_and_tuning_finds_it():
+    ramp = np.outer(np.linspace(0.0, 3.0, 40), np.ones(8))     # 4 s of a torque rising at 0.75 N·m/s
+    lagging = tracking_rmse(LowPassFilter(6.0), ramp, 0.1, 200).mean()
+    ahead = tracking_rmse(KalmanTorqueFilter(1000.0, 0.01, hold_after_s=0.15), ramp, 0.1, 200).mean()
+    assert ahead < 0.5 * lagging                               # extrapolates instead of lagging
+    (best_rmse, q, r), *_ = tune_kalman([ramp], 0.1, 200, process_vars=(10, 1000), measurement_vars=(0.01, 1.0))
+    assert (q, r) != (10, 1.0) and best_rmse <= ahead + 1e-12
+
+
+def test_step_figures_of_a_lowpass():
+    figures = step_figures(*step_response(LowPassFilter(6.0), 0.1, 200, steps=20, step_at=10))
+    # First order, τ = 1/(2π·6 Hz) = 26.5 ms: 20 % after ~6 ms, 90 % after ~61 ms, no overshoot.
+    assert 5 <= figures["to_20_percent_ms"] <= 10.5 and 55 <= figures["to_90_percent_ms"] <= 65.5
+    assert figures["overshoot"] == 0.0

@@ -58,6 +58,26 @@ def cmd_faults(args) -> int:
     return 0
 
 
+def cmd_filters(args) -> int:
+    from hw_core.config import HapticsConfig
+    from hw_core.haptics.filters import KalmanTorqueFilter, LowPassFilter
+    from hw_core.haptics.tuning import plot_step_responses, step_figures, step_response
+
+    h = HapticsConfig()
+    filters = {"kalman (defaults)": KalmanTorqueFilter(h.kalman_process_var, h.kalman_measurement_var, 0.15),
+               "kalman (before 2026-12-17: 50 / 0.2)": KalmanTorqueFilter(50.0, 0.2, 0.15),
+               f"low-pass {h.lowpass_cutoff_hz:g} Hz": LowPassFilter(h.lowpass_cutoff_hz)}
+    rows = []
+    for name, torque_filter in filters.items():
+        figures = step_figures(*step_response(torque_filter, 0.1, h.rate_hz))
+        rows += [(f"{name} {key}", value, "") for key, value in figures.items()]
+    if args.plot:
+        plot_step_responses(filters, args.plot, rate_hz=h.rate_hz)
+        rows.append(("plot", str(args.plot), ""))
+    print_report("filters", rows, args.json)
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks: timing figures measured on this machine")
     bench = p.add_subparsers(dest="bench", required=True, metavar="BENCH")
@@ -84,6 +104,10 @@ def register(sub) -> None:
     mod.add_argument("--tiny-only", action="store_true", help="skip the iws config")
     mod.add_argument("--json", action="store_true", help="print one JSON object")
     mod.set_defaults(func=cmd_model)
+    fil = bench.add_parser("filters", help="each haptic filter's response to a step of the 10 Hz targets")
+    fil.add_argument("--plot", metavar="PNG", help="also draw the step responses")
+    fil.add_argument("--json", action="store_true", help="print one JSON object")
+    fil.set_defaults(func=cmd_filters)
     flt = bench.add_parser("faults", help="each fault against the emulated rig: time to safe on the wire, loss, recovery")
     flt.add_argument("--only", action="append", metavar="FAULT", help='one fault by name, e.g. "SIGKILL haptics" (repeatable)')
     flt.add_argument("--json", action="store_true", help="print one JSON object")

@@ -109,8 +109,22 @@ def _run_filter(filter_kind: str, duration_s: float, step_nm: float) -> dict:
         "latency_p50_ms": percentile(latencies, 50),
         "latency_p99_ms": percentile(latencies, 99),
         "largest_step_nm": float(np.max(np.abs(np.diff(feedback)))) if len(feedback) > 1 else 0.0,
+        "largest_rate_nm_per_s": _largest_rate(stamps, feedback, window_s=0.01),
         "cycles": len(collected),
     }
+
+
+def _largest_rate(stamps_ns: np.ndarray, feedback: np.ndarray, window_s: float) -> float:
+    """The fastest change of the feedback over any `window_s` (N·m/s): what the rate limit
+    bounds. Over a window rather than cycle to cycle, since a late CAN cycle shows at once what
+    the 200 Hz haptics stream moved in the meantime."""
+    if len(feedback) < 2:
+        return 0.0
+    t = (stamps_ns - stamps_ns[0]) / 1e9
+    later = np.searchsorted(t, t + window_s)
+    ok = later < len(t)
+    span = t[later[ok]] - t[ok]
+    return float(np.max(np.abs(feedback[later[ok]] - feedback[ok]) / span)) if ok.any() else 0.0
 
 
 def run_haptics_bench(duration_s: float = 10.0, step_nm: float = 2.0) -> list[tuple]:
@@ -124,6 +138,7 @@ def run_haptics_bench(duration_s: float = 10.0, step_nm: float = 2.0) -> list[tu
             (f"{kind}_prediction_to_wire_p50_ms", r["latency_p50_ms"], "ms (first CAN cycle showing 20 % of the change)"),
             (f"{kind}_prediction_to_wire_p99_ms", r["latency_p99_ms"], "ms"),
             (f"{kind}_largest_step_per_cycle_nm", r["largest_step_nm"], f"N·m (raw 10 Hz target step: {2 * step_nm:g} N·m)"),
+            (f"{kind}_largest_rate_nm_per_s", r["largest_rate_nm_per_s"], "N·m/s over any 10 ms (the rate limit: 60)"),
             (f"{kind}_cycles", r["cycles"], ""),
         ]
     return rows

@@ -17,9 +17,10 @@ Non-finite values never leave: they reset the filter and render zero.
 
 A target expires: `target_hold_s` after it was measured it fades out over `target_fade_s`
 (phase 2: one world step, then the staleness limit), so a hung source is never rendered for
-longer than that, and comes back in over `fade_s` when targets return. The rate limit holds
-back growth only: no joint's torque grows away from zero faster than the limit (dt bounded
-by `max_dt_s`, so a stall earns no allowance); falling toward zero is the safe direction.
+longer than that, and comes back in over `fade_s` when targets return. The rate limit bounds
+how fast the world's torque moves, either way, and the output's growth away from zero (dt
+bounded by `max_dt_s`, so a stall earns no allowance); the weight's safety fades toward zero
+(feedback off, DEGRADED, an expired target) and a cut go past it: that is the safe direction.
 """
 
 from __future__ import annotations
@@ -72,6 +73,7 @@ class HapticRenderer:
         self.target_age_s = math.inf  # since the last target was measured
         self.weight = 0.0            # 0..1: feedback fades in and out instead of jumping
         self.output = np.zeros(8)
+        self.limited = np.zeros(8)   # the filtered torque, rate-limited (before the weight)
         self.last_step = -1
 
     def target(self, tau_hat: np.ndarray, q_cmd: np.ndarray) -> np.ndarray:
@@ -118,7 +120,10 @@ class HapticRenderer:
         rate = dt / self.fade_s if self.fade_s > 0 else 1.0
         self.weight = min(1.0, self.weight + rate) if feedback_allowed else max(0.0, self.weight - rate)
         self.weight = min(self.weight, self.target_weight())
-        wanted = self.weight * raw
         max_change = self.rate_limit * dt if math.isfinite(self.rate_limit) else math.inf
+        # The world's torque moves at most at the rate limit, either way; the weight's safety
+        # fades (feedback off, DEGRADED, an expired target) go toward zero past it.
+        self.limited = self.limited + np.clip(raw - self.limited, -max_change, max_change)
+        wanted = self.weight * self.limited
         self.output = clamp(limit_growth(self.output, wanted, max_change), self.clamp_nm)
         return self.output.copy()
