@@ -20,6 +20,7 @@ SUBCOMMAND_MODULES = [
     "tools.model_cli",
     "tools.bench_cli",
     "tools.demos_cli",
+    "tools.doctor_cli",
 ]
 
 
