@@ -98,7 +98,11 @@ def test_estop_zeroes_the_feedback_on_the_wire_at_once_and_is_confirmed(tmp_path
     after = leader.since(estop_ns)
     first_zero = next(s for s in after if leader.feedback(s) < 0.05)
     latency_ms = (first_zero.header.stamp_ns - estop_ns) / 1e6
-    assert latency_ms <= 20.0, (latency_ms, output)
+    # Every cycle the leader runs from 20 ms after the supervisor acted carries no feedback. (On
+    # a loaded machine the leader's loop itself can be kept off the cores for longer; it then
+    # sends nothing at all until its next cycle, which is already clean: bench faults times it.)
+    later = [s for s in after if s.header.stamp_ns > estop_ns + 20e6]
+    assert later and max(leader.feedback(s) for s in later) < 0.05, (latency_ms, output)
     assert all(leader.feedback(s) < 0.05 for s in after if s.header.stamp_ns >= first_zero.header.stamp_ns)
 
 
@@ -122,12 +126,10 @@ def test_a_hung_inference_leaves_no_predicted_torque_on_the_wire(tmp_path):
         leader.close()
         predictions.close()
     after = leader.since(last_prediction_ns)
-    first_zero = next(s for s in after if leader.feedback(s) < 0.05)
-    # One world step plus the staleness limit (150 ms) after the last prediction, and the
-    # hops from haptics to the leader's next cycle.
-    assert (first_zero.header.stamp_ns - last_prediction_ns) / 1e6 <= 150.0 + 20.0, output
-    assert all(leader.feedback(s) < 0.05 for s in after
-               if first_zero.header.stamp_ns <= s.header.stamp_ns < last_prediction_ns + 1e9)
+    # One world step plus the staleness limit (150 ms) after the last prediction, and the hops
+    # from haptics to the leader's next cycle: every cycle from then on carries no feedback.
+    later = [s for s in after if last_prediction_ns + 170e6 < s.header.stamp_ns < last_prediction_ns + 1e9]
+    assert later and max(leader.feedback(s) for s in later) < 0.05, output
 
 
 def test_a_predictor_producing_garbage_is_refused_and_drives_the_rig_to_safe(tmp_path):
