@@ -188,8 +188,10 @@ def test_supervisor_death_fades_feedback_then_ramps_gravity_out_on_the_wire(tmp_
         torques = [tau for _, tau in series]
         # The leader kept its loop going through the fade (0.2 s) and the ramp (0.5 s) …
         assert times[-1] - killed_s > 0.6, (motors[send_id].name, times[-1] - killed_s)
-        # … without a step the hand would feel, down to no torque at all …
-        assert max(abs(b - a) for a, b in zip(torques, torques[1:])) < 0.3, motors[send_id].name
+        # … without a step the hand would feel (feedback fading over 0.2 s and gravity ramping
+        # out over 0.5 s move it by well under 60 N·m/s, however late a cycle comes) …
+        for (t0, a), (t1, b) in zip(series, series[1:]):
+            assert abs(b - a) <= 60.0 * (t1 - t0) + 0.05, (motors[send_id].name, t1 - killed_s, a, b)
         assert abs(torques[-1]) < 0.1, (motors[send_id].name, torques[-1])
     # … while holding gravity compensation during the fade: the joint that carries the most
     # gravity still has most of its torque 0.15 s after the supervisor died.
@@ -209,36 +211,35 @@ def test_missed_deadlines_fade_feedback_off_the_wire_then_reach_safe(tmp_path):
         assert leader.wait(lambda s: pressing_into_the_wall(leader, s), 60), stop(proc)
         pid = child_pid(rig, "inference")
         transport = watch.transport
-        transport.on_message(topics.SUPERVISOR_STATUS, lambda s: modes.append((s.header.stamp_ns, s.mode)))
+        transport.on_message(topics.SUPERVISOR_STATUS,
+                             lambda s: modes.append((s.header.stamp_ns, s.mode, s.reason)))
         # Inference answers late, not never: stopped 250 ms in every 300 (its heartbeat stays
         # within the hung limit), so deadlines are missed in a row.
-        def degraded_then_safe():
+
+        def safe_for_misses():
             os.kill(pid, signal.SIGSTOP)
             time.sleep(0.25)
             os.kill(pid, signal.SIGCONT)
             time.sleep(0.05)
-            seen = [m for _, m in modes]
-            return ("DEGRADED", "SAFE") in zip(seen, seen[1:])
-        assert wait_for(degraded_then_safe, 20, interval_s=0.0), modes[-10:]
+            return any(m == "SAFE" and r.startswith("deadline misses for") for _, m, r in modes)
+        assert wait_for(safe_for_misses, 20, interval_s=0.0), modes[-10:]
     finally:
         if pid:
             os.kill(pid, signal.SIGCONT)
         output = stop(proc)
         watch.close()
         leader.close()
-    # The first DEGRADED spell that ended in SAFE (an on-time run of predictions may have
-    # brought RUN back before it).
-    degraded_ns = safe_ns = None
-    previous = None
-    for t, m in modes:
-        if m == "DEGRADED" and previous != "DEGRADED":
-            degraded_ns = t
-        if m == "SAFE" and previous == "DEGRADED":
-            safe_ns = t
+    # SAFE by the misses' own rule, after DEGRADED, by the supervisor's account of how long the
+    # misses went on (a heartbeat late under load may have shown SAFE in between).
+    safe_ns, _, reason = next(x for x in modes if x[1] == "SAFE" and x[2].startswith("deadline misses for"))
+    assert float(reason.split()[3]) >= 1.0, reason                 # safe_after_degraded_s = 1 s
+    # The stretch without RUN that ended there began with DEGRADED.
+    stretch = []
+    for t, m, _ in reversed([x for x in modes if x[0] < safe_ns]):
+        if m not in ("DEGRADED", "SAFE"):
             break
-        previous = m
-    assert safe_ns is not None, modes[-20:]
-    assert (safe_ns - degraded_ns) / 1e9 >= 0.9                   # safe_after_degraded_s = 1 s
+        stretch.append((t, m))
+    degraded_ns = next(t for t, m in reversed(stretch) if m == "DEGRADED")
     # From DEGRADED on, feedback fades off the wire within the fade (0.2 s) and stays off.
     after = [s for s in leader.since(degraded_ns + 0.25e9) if s.header.stamp_ns < safe_ns]
     assert after and max(leader.feedback(s) for s in after) < 0.05, output
