@@ -442,7 +442,7 @@ class MotorBus:
         a motor with another TMAX maps the same frame to another torque than the one clamped."""
         problems, indices, silent = [], [], []
         for i, m in enumerate(self.motors):
-            control_mode = self.read_register(i, Register.CTRL_MODE)
+            control_mode = self._read_register_with_retries(i, Register.CTRL_MODE)
             if control_mode is None:
                 silent.append(i)  # no answer at all: reported as such below, not as a mismatch
                 continue
@@ -453,7 +453,7 @@ class MotorBus:
                              f"{_control_mode_text(control_mode)}, the configured {m.config.motor_type} needs MIT (1)")
             for register, wanted in ((Register.PMAX, limits.p_max), (Register.VMAX, limits.v_max),
                                      (Register.TMAX, limits.t_max)):
-                got = self.read_register(i, register)
+                got = self._read_register_with_retries(i, register)
                 if got is None:
                     found.append(f"no answer to the {register.name} register read")
                 elif abs(got - wanted) > 1e-3:  # float32 registers: 1e-3 is far below any real difference
@@ -617,6 +617,15 @@ class MotorBus:
             found = self._feedback_of(frame)
             if found is not None:
                 self.motors[found[0]].record_feedback(found[1], mono_s(), late=True)
+
+    def _read_register_with_retries(self, i: int, register: int, attempts: int = 3):
+        """A register read at enable, asked again when an answer is late or lost (a busy host
+        or bus): a motor counts as silent only if none of `attempts` reads is answered."""
+        for _ in range(attempts):
+            value = self.read_register(i, register)
+            if value is not None:
+                return value
+        return None
 
     def read_register(self, key: "int | str", register: int, timeout_s: "float | None" = None):
         """The value of `register` of a motor (int or float), or None if it did not answer."""
