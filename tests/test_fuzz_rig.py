@@ -134,7 +134,10 @@ def test_the_wire_held_and_nothing_crashed(rig):
     assert len(wire.commands) > 8 * 1000
     for i in range(8):
         mapping = motor_type(wire.motor_types[i])
-        tol = 2 * quantisation_step(-mapping.t_max, mapping.t_max, 12) + 0.01
+        # Two steps of the frame's torque quantisation, and the clock: the leader's dt is taken
+        # at the top of its cycle, the log's when the cycle's first frame goes out, up to a
+        # couple of ms apart on a busy machine (60 N·m/s × 2 ms).
+        tol = 2 * quantisation_step(-mapping.t_max, mapping.t_max, 12) + rate * 0.002
         previous = None
         for t, cmd, feedback in wire.joint(i):
             assert cmd.kp == 0 and cmd.kd == 0, (i, cmd)      # the leader is torque-only
