@@ -188,10 +188,12 @@ def test_supervisor_death_fades_feedback_then_ramps_gravity_out_on_the_wire(tmp_
         torques = [tau for _, tau in series]
         # The leader kept its loop going through the fade (0.2 s) and the ramp (0.5 s) …
         assert times[-1] - killed_s > 0.6, (motors[send_id].name, times[-1] - killed_s)
-        # … without a step the hand would feel (feedback fading over 0.2 s and gravity ramping
-        # out over 0.5 s move it by well under 60 N·m/s, however late a cycle comes) …
+        # … without a step the hand would feel. Bound, however late a cycle comes: feedback
+        # grows at most at the 60 N·m/s rate limit (until the SIGTERM lands) and fades out over
+        # 0.2 s (≤ 6 N·m / 0.2 s = 30 N·m/s), gravity ramps out over 0.5 s (≤ 20 N·m/s) and
+        # changes as the pressed arm moves; plus 0.1 N·m for the leader's clock against the log's.
         for (t0, a), (t1, b) in zip(series, series[1:]):
-            assert abs(b - a) <= 60.0 * (t1 - t0) + 0.05, (motors[send_id].name, t1 - killed_s, a, b)
+            assert abs(b - a) <= 120.0 * (t1 - t0) + 0.1, (motors[send_id].name, t1 - killed_s, a, b)
         assert abs(torques[-1]) < 0.1, (motors[send_id].name, torques[-1])
     # … while holding gravity compensation during the fade: the joint that carries the most
     # gravity still has most of its torque 0.15 s after the supervisor died.
