@@ -3,10 +3,11 @@
 import math
 
 import numpy as np
+import pytest
 
 from hw_core.config import load_task
 from hw_core.policy.demo_collection import (
-    COLLECT_CONFIGS, Attempt, EpisodeWatch, episode_name, episode_seeds, first_success,
+    COLLECT_CONFIGS, ArmSettled, Attempt, CollectError, EpisodeWatch, episode_name, episode_seeds, first_success,
     held_out_seeds, read_attempts, rig_overrides, set_arguments, summarize, summary_table,
 )
 from tools.run_cli import parse_overrides
@@ -34,6 +35,34 @@ def test_the_overrides_reach_the_rig_config_as_they_were_meant(tmp_path):
     assert cfg.inference.learned.context_episode == cfg.leader.hand.scene_episode == str(context)
 
 
+def test_in_physics_the_rig_steps_the_seeds_own_scene_at_the_models_frame_size(tmp_path):
+    context = tmp_path / "ctx.mcap"
+    context.write_bytes(b"")
+    overrides = rig_overrides(context, HOME, feedback_on=True, hub="tcp/127.0.0.1:7561", world="physics",
+                              task="wipe", seed=123)
+    args = set_arguments(overrides)
+    assert parse_overrides([args[i + 1] for i in range(0, len(args), 2)]) == overrides
+    cfg = load_task(COLLECT_CONFIGS["wipe"], overrides)
+    assert cfg.inference.predictor == "physics" and cfg.feedback.enabled is True
+    assert (cfg.inference.physics.task, cfg.inference.physics.seed, cfg.inference.physics.image_size) == ("wipe", 123, 64)
+    assert cfg.leader.hand.scene_episode == str(context)   # the hand knows the same scene
+    assert episode_name("wipe", True, 123, "physics") not in (episode_name("wipe", True, 123),
+                                                             episode_name("wipe", False, 123, "physics"))
+    with pytest.raises(CollectError, match="world 'mars'"):
+        rig_overrides(context, HOME, True, "tcp/127.0.0.1:7561", world="mars")
+
+
+def test_physics_demonstrations_are_a_condition_of_their_own():
+    attempts = [Attempt(seed=1, feedback="on", episode="a", success=True, episode_s=15.0, wall_s=30.0),
+                Attempt(seed=1, feedback="on", episode="p", world="physics", success=True, episode_s=15.0,
+                        wall_s=30.0, physics_success=True)]
+    summary = summarize(attempts)
+    assert set(summary) == {"on", "physics on"}
+    assert summary["physics on"]["physics_successes"] == 1 and summary["on"]["physics_successes"] == 0
+    assert "| physics on | 1 (0) |" in summary_table(summary)
+    assert "physics" in attempts[1].line() and "physics" not in attempts[0].line().split("judge")[0]
+
+
 def away(d: float) -> np.ndarray:
     q = HOME.copy()
     q[3] += d
@@ -59,6 +88,17 @@ def test_an_episode_ends_at_the_cap_and_a_late_start_is_seen():
     watch.update(0.0, away(0.4))       # already away when the episode started
     assert watch.started_at_home is False
     assert watch.end_reason(19.9) is None and watch.end_reason(20.0) == "time cap"
+
+
+def test_an_episode_starts_only_once_the_leader_holds_the_arm_at_home():
+    settled = ArmSettled(HOME, tol_rad=0.02, hold_s=0.5)
+    assert not settled.update(0.0, away(0.06), enabled=False)   # the hand bears the weight: sagging
+    assert not settled.update(0.1, HOME, enabled=False)         # at home, but the motors are off
+    assert not settled.update(0.2, away(0.01), enabled=True)    # on and at home: the hold begins
+    assert not settled.update(0.6, away(0.03), enabled=True)    # ramping in, off home again
+    assert not settled.update(0.7, HOME, enabled=True)
+    assert not settled.update(1.1, HOME, enabled=True)
+    assert settled.update(1.2, HOME, enabled=True)              # held 0.5 s
 
 
 def test_success_is_the_first_frame_the_judge_passes():

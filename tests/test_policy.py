@@ -252,6 +252,29 @@ def test_a_few_steps_reduce_the_loss_and_resume_continues_the_count(tmp_path):
                      log=lambda m: None, progress=False)
 
 
+def test_a_shipped_policy_acts_as_its_checkpoint_without_the_resume_state(tmp_path):
+    from hw_core.policy.checkpoint import ship_policy
+    from hw_core.policy.train import PolicyTrainingError
+
+    episodes = synthetic_episodes()
+    path = train_policy(None, tmp_path / "run", tiny(), TrainConfig(steps=4, batch_size=8), episodes=episodes,
+                        log=lambda m: None, progress=False)
+    shipped = ship_policy(path, tmp_path / "ship" / "policy.pt")
+    blob = read_checkpoint(shipped)
+    assert "optimizer" not in blob and "rng" not in blob and blob["step"] == 4
+    assert blob["model"]["head.weight"].dtype == torch.float16
+    assert blob["model"]["q_mean"].dtype == torch.float32          # the normalisation keeps its precision
+    original, _ = load_policy(path)
+    copy, _ = load_policy(shipped)
+    assert next(copy.parameters()).dtype == torch.float32           # run in float32
+    size = original.cfg.image_size
+    image, q, tau = torch.rand(2, 3, size, size), torch.randn(2, 8) * 0.1, torch.randn(2, 8)
+    np.testing.assert_allclose(copy.predict(image, q, tau), original.predict(image, q, tau), atol=2e-2)
+    with pytest.raises(PolicyTrainingError, match="no optimiser state"):
+        train_policy(None, tmp_path / "again", resume=shipped, train_cfg=TrainConfig(steps=8), episodes=episodes,
+                     log=lambda m: None, progress=False)
+
+
 def test_a_world_model_file_is_not_a_policy(tmp_path):
     bad = tmp_path / "model.pt"
     torch.save({"format": "something else"}, bad)

@@ -4,6 +4,7 @@
     hapticworld demos export DIR --format npz|lerobot --out OUT [--label success|fail|any] [--force]
                              [--kind auto|demos|play]
     hapticworld demos collect --task wipe --feedback on|off --episodes N --seed S --out DIR [--judge FILE]
+                              [--world learned|physics]
     hapticworld demos summary DIR [DIR …]      the Q2 table of the collect.jsonl files under DIRs
 
 `--kind play` (or `auto` on a folder without demonstrations) exports play data (measured joint
@@ -53,6 +54,9 @@ def register(subparsers) -> None:
                                              "one episode per seed, judged by the success judge")
     co.add_argument("--task", required=True, choices=("wipe",), help="the task (its rig: configs/tasks/<task>_demos.toml)")
     co.add_argument("--feedback", required=True, choices=("on", "off"), help="haptic feedback during collection")
+    co.add_argument("--world", choices=("learned", "physics"), default="learned",
+                    help="inside the task's world model (default), or in the MuJoCo scene itself: the "
+                         "physics predictor in its place (demonstrations 'on the robot')")
     co.add_argument("--episodes", type=int, default=5, metavar="N", help="episodes, one per seed (default 5)")
     co.add_argument("--seed", type=int, default=100, metavar="S", help="seeds S, S+1, … (training seeds; default 100)")
     co.add_argument("--out", required=True, type=Path, metavar="DIR", help="the rigs' run directories and collect.jsonl")
@@ -214,13 +218,13 @@ def collect_command(args) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     feedback_on = args.feedback == "on"
     log = args.out / "collect.jsonl"
-    print(f"collecting {args.episodes} {args.task} demonstrations, feedback {args.feedback}, seeds "
+    print(f"collecting {args.episodes} {args.task} demonstrations in the {args.world} world, feedback {args.feedback}, seeds "
           f"{seeds[0]}…{seeds[-1]}, judge {judge_path}; one line per episode, JSON in {log}", flush=True)
     attempts = []
     for seed in seeds:
         try:
             attempt = dc.collect_episode(args.task, seed, feedback_on, args.out, judge, args.contexts,
-                                         hub=args.hub or dc.DEFAULT_HUB)
+                                         hub=args.hub or dc.DEFAULT_HUB, world=args.world)
         except KeyboardInterrupt:
             print("interrupted: the figures below are of the episodes done", flush=True)
             break

@@ -2,9 +2,10 @@
 
     hapticworld train policy --data DIR --out DIR [--steps N] [--resume CKPT] [--image-only] [--device D]
                              [--config small|tiny] [--batch-size B] [--lr LR] [--label any|success]
-    hapticworld eval policy --policy CKPT --world physics|learned --task T [--trials 20] [--seed S] [--json]
+    hapticworld eval policy [--policy CKPT] --world physics|learned --task T [--trials 20] [--seed S] [--json]
                             [--model M.pt] [--judge J.pt]
     hapticworld train judge --task T [--out DIR] [--seed S] [--episodes N] [--steps N] [--resume CKPT]
+    hapticworld eval policy-tables DIR [--plots DIR] [--json]     Q3 / Q4 from saved eval policy --json runs
     hapticworld eval judge --task T [--judge J.pt] [--seed S] [--episodes N] [--model M.pt | --no-model] [--json]
 
 The success judge (`train judge`, `eval judge`: hw_core/policy/judge*.py) is what says
@@ -49,8 +50,13 @@ def cmd_train_policy(args) -> int:
     try:
         cfg = None if args.resume else get_policy_config(args.config or "small", image_only=args.image_only)
         out = args.out or Path("runs/policy") / ((cfg.name if cfg else "resumed") + ("_image_only" if args.image_only else ""))
-        train_policy(args.data, out, cfg, train_cfg, resume=args.resume, device=args.device, label=args.label,
-                     log=lambda m: print(m, file=sys.stderr, flush=True))
+        path = train_policy(args.data, out, cfg, train_cfg, resume=args.resume, device=args.device,
+                            label=args.label, log=lambda m: print(m, file=sys.stderr, flush=True))
+        if args.ship:
+            from hw_core.policy.checkpoint import ship_policy
+
+            print(f"shipped copy (no optimiser state, float16 weights): {ship_policy(path, args.ship)}",
+                  file=sys.stderr, flush=True)
     except (PolicyConfigError, PolicyDataError, PolicyTrainingError, PolicyFileError, DeviceError) as exc:
         return _error(prog, str(exc))
     return 0
@@ -62,9 +68,13 @@ def cmd_eval_policy(args) -> int:
     from hw_core.policy.evaluate import PolicyEvalError, evaluate_policy
     from hw_core.policy.judge import JudgeFileError
 
+    from hw_core.policy.checkpoint import shipped_policy_path
+
     if args.policy is None:
-        return _error(prog, f"no shipped policy for task {args.task!r} yet: name one with --policy CKPT "
-                            f"(hapticworld train policy writes <out>/policy.pt)")
+        args.policy = shipped_policy_path(args.task)
+        if not args.policy.is_file():
+            return _error(prog, f"no shipped policy for task {args.task!r} ({args.policy}): name one with "
+                                f"--policy CKPT (hapticworld train policy writes <out>/policy.pt)")
     successes = trials = 0
     try:
         for result in evaluate_policy(args.policy, args.task, world=args.world, trials=args.trials,
@@ -104,6 +114,8 @@ def build_train_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, metavar="LR")
     p.add_argument("--checkpoint-every", type=int, metavar="N")
     p.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's own)")
+    p.add_argument("--ship", type=Path, metavar="FILE", help="also write a copy to ship (no optimiser state, "
+                                                             "float16 weights), e.g. models/policies/<task>/policy.pt")
     p.add_argument("--label", choices=("any", "success"), default="any",
                    help="success: only demonstrations marked success (default any)")
     p.set_defaults(func=cmd_train_policy)
@@ -113,7 +125,8 @@ def build_train_parser() -> argparse.ArgumentParser:
 def build_eval_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hapticworld eval policy",
                                 description="trials of a policy from seeded starts, judged by the task's success")
-    p.add_argument("--policy", type=Path, metavar="CKPT", help="a policy.pt (shipped policies: none yet)")
+    p.add_argument("--policy", type=Path, metavar="CKPT",
+                   help="a policy.pt (default: the task's shipped one, models/policies/<task>/policy.pt)")
     p.add_argument("--world", choices=("physics", "learned"), default="physics")
     p.add_argument("--task", required=True, choices=("wipe", "box_pivot", "kettlebell", "microwave"))
     p.add_argument("--trials", type=int, default=20, metavar="N", help="default 20")
@@ -277,6 +290,49 @@ def build_eval_judge_parser() -> argparse.ArgumentParser:
     return p
 
 
+# The rows of the paper's policy tables: the file names' configurations, as docs/policies.md words them.
+TABLE_LABELS = {
+    "fb_on": "torque-conditioned, in-model demos with feedback",
+    "fb_off": "torque-conditioned, in-model demos without feedback",
+    "image_only": "image-only, demos of the vision-only model",
+    "image_only_fb_on": "image-only, the in-model demos with feedback",
+    "physics": "torque-conditioned, demos in physics (upper bound)",
+}
+
+
+def cmd_policy_tables(args) -> int:
+    prog = "hapticworld eval policy-tables"
+    from hw_core.policy.tables import PolicyTableError, plot_task, q3_table, q4_table, read_cells
+
+    try:
+        cells = read_cells(args.dir)
+        tables = {"q3": q3_table(cells, TABLE_LABELS), "q4": q4_table(cells, TABLE_LABELS)}
+    except (PolicyTableError, OSError) as exc:
+        return _error(prog, str(exc))
+    plots = [str(plot_task(task, configurations, Path(args.plots) / f"policies_{task}.png", TABLE_LABELS))
+             for task, configurations in cells.items()] if args.plots else []
+    if args.json:
+        print(json.dumps({task: {c: {w: {"successes": cell.successes, "trials": cell.trials, "seed": cell.seed}
+                                     for w, cell in worlds.items()} for c, worlds in configurations.items()}
+                          for task, configurations in cells.items()} | {"plots": plots}))
+    else:
+        print("Q3: success in physics\n\n" + tables["q3"] + "\n\nQ4: inside the model against physics\n\n"
+              + tables["q4"] + "".join(f"\n\nplot: {p}" for p in plots))
+    return 0
+
+
+def build_policy_tables_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hapticworld eval policy-tables",
+                                description="The Q3 and Q4 tables (and one plot per task) from saved `eval policy "
+                                            "--json` runs, DIR/<task>/<configuration>.<physics|learned>.jsonl "
+                                            "(hw_core/policy/tables.py; configurations: " + ", ".join(TABLE_LABELS) + ")")
+    p.add_argument("dir", type=Path, metavar="DIR")
+    p.add_argument("--plots", type=Path, metavar="DIR", help="write policies_<task>.png here")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_policy_tables)
+    return p
+
+
 def _attach(parser: argparse.ArgumentParser, word: str, sub_parser: argparse.ArgumentParser) -> None:
     parse = parser.parse_known_args
 
@@ -298,3 +354,4 @@ def register(sub) -> None:
     if "eval" in sub.choices:
         _attach(sub.choices["eval"], "policy", build_eval_parser())
         _attach(sub.choices["eval"], "judge", build_eval_judge_parser())
+        _attach(sub.choices["eval"], "policy-tables", build_policy_tables_parser())

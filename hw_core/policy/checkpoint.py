@@ -7,6 +7,10 @@
      "rng": torch's CPU generator state}
 Written atomically (a temporary file, then a rename): a killed training leaves the previous one.
 Loaded with torch.load(weights_only=True): plain tensors, numbers, strings, lists, dicts.
+
+A shipped policy (`ship_policy`, `models/policies/<task>/policy.pt`) leaves out what only a
+resume needs (optimiser, random state) and stores its weights as float16 (the normalisation
+buffers stay float32); `load_policy` runs it in float32.
 """
 
 from __future__ import annotations
@@ -52,6 +56,29 @@ def read_checkpoint(path: Path | str) -> dict:
     if blob.get("version") != VERSION:
         raise PolicyFileError(f"{path}: policy file version {blob.get('version')}, this code reads {VERSION}")
     return blob
+
+
+def ship_policy(checkpoint: Path | str, out: Path | str) -> Path:
+    """A copy of a policy checkpoint to ship (see the module's docstring)."""
+    blob = read_checkpoint(checkpoint)
+    buffers = {"q_mean", "q_std", "tau_mean", "tau_std"}
+    blob["model"] = {k: v.half() if v.is_floating_point() and k not in buffers else v
+                     for k, v in blob["model"].items()}
+    for key in ("optimizer", "rng"):
+        blob.pop(key, None)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    torch.save(blob, tmp)
+    os.replace(tmp, out)
+    return out
+
+
+def shipped_policy_path(task: str) -> Path:
+    """Where the shipped policy of a task lives: models/policies/<task>/policy.pt (its card beside it)."""
+    from hw_core.paths import MODELS
+
+    return MODELS / "policies" / task / "policy.pt"
 
 
 def load_policy(path: Path | str, device: str | torch.device = "cpu") -> tuple[ACTPolicy, dict]:

@@ -11,6 +11,13 @@ its command line; the pure parts (seeds, the watch, the bookkeeping) are tested 
 
 A demonstration succeeds when the judge calls any of its predicted frames a success (as `eval
 policy --world learned` ends a trial at the first such frame).
+
+`world = "physics"` runs the same rig with the physics predictor in place of the learned model
+(the seed's MuJoCo scene stepped at 10 Hz toward the leader's pose, its camera frame and the
+follower's measured torque rendered on the leader): demonstrations collected "on the robot",
+issue 16's upper bound. Their frames are rendered at the learned model's 64×64 (the size a
+policy trained on them is evaluated at), and the physics replay of their commands is the
+ground truth of their success as for the others.
 """
 
 from __future__ import annotations
@@ -33,7 +40,10 @@ from hw_core.model.seeds import seed_role
 COLLECT_CONFIGS = {"wipe": "wipe_demos"}
 EPISODE_CAP_S = 20.0                 # as a policy trial: 200 world steps
 RUN_WAIT_S = 240.0                   # for the rig to reach RUN (a loaded machine starts slowly)
+SETTLE_WAIT_S = 10.0                 # then for the leader to hold the arm at home (ArmSettled)
 DEFAULT_HUB = "tcp/127.0.0.1:7561"   # not the tasks' 7447: another rig may be running there
+WORLDS = ("learned", "physics")      # where the operator acts: inside the model, or in MuJoCo
+PHYSICS_IMAGE_SIZE = 64              # the learned model's frame size (the policies' input)
 
 
 class CollectError(RuntimeError):
@@ -52,17 +62,26 @@ def held_out_seeds(task: str, seeds) -> list[int]:
     return [s for s in seeds if seed_role(task, s) != "train"]
 
 
-def episode_name(task: str, feedback_on: bool, seed: int) -> str:
-    return f"{task}_demo_fb{'on' if feedback_on else 'off'}_s{seed}"
+def episode_name(task: str, feedback_on: bool, seed: int, world: str = "learned") -> str:
+    where = "" if world == "learned" else f"{world}_"
+    return f"{task}_demo_{where}fb{'on' if feedback_on else 'off'}_s{seed}"
 
 
-def rig_overrides(context: Path, home, feedback_on: bool, hub: str) -> dict:
+def rig_overrides(context: Path, home, feedback_on: bool, hub: str, world: str = "learned",
+                  task: str = "wipe", seed: int = 0) -> dict:
     """The rig config's overrides: the seed's context for the model and the hand, the hand's
     home at the context's pose (the model's world does not jump at the first command), feedback,
-    the hub."""
-    return {"inference.learned.context_episode": str(context), "leader.hand.scene_episode": str(context),
-            "leader.hand.home": [round(float(v), 6) for v in home], "feedback.enabled": bool(feedback_on),
-            "transport.hub": hub}
+    the hub; in physics, the physics predictor on the seed's scene (the scene the context shows:
+    both reset from the seed itself)."""
+    if world not in WORLDS:
+        raise CollectError(f"world {world!r}: one of {', '.join(WORLDS)}")
+    overrides = {"inference.learned.context_episode": str(context), "leader.hand.scene_episode": str(context),
+                 "leader.hand.home": [round(float(v), 6) for v in home], "feedback.enabled": bool(feedback_on),
+                 "transport.hub": hub}
+    if world == "physics":
+        overrides |= {"inference.predictor": "physics", "inference.physics.task": task,
+                      "inference.physics.seed": int(seed), "inference.physics.image_size": PHYSICS_IMAGE_SIZE}
+    return overrides
 
 
 def set_arguments(overrides: dict) -> list[str]:
@@ -117,6 +136,26 @@ class EpisodeWatch:
         return None
 
 
+class ArmSettled:
+    """Whether the leader is ready for the episode to start: enabled, its gravity compensation
+    ramped in and the arm held at home (every joint within `tol_rad`) for `hold_s`. Before the
+    motors are on the hand bears the arm's weight and it sags off home; an episode started
+    then sees the operator "away" at its first pose. Times in s."""
+
+    def __init__(self, home, tol_rad: float = 0.02, hold_s: float = 0.5):
+        self.home = np.asarray(home, float)[:7]
+        self.tol_rad, self.hold_s = tol_rad, hold_s
+        self.since: float | None = None
+
+    def update(self, t: float, q, enabled: bool) -> bool:
+        at_home = float(np.max(np.abs(np.asarray(q, float)[:7] - self.home))) <= self.tol_rad
+        if not (enabled and at_home):
+            self.since = None
+            return False
+        self.since = t if self.since is None else self.since
+        return t - self.since >= self.hold_s
+
+
 @dataclass
 class Attempt:
     """One seed's episode and its verdict."""
@@ -124,6 +163,7 @@ class Attempt:
     seed: int
     feedback: str                    # "on" or "off"
     episode: str
+    world: str = "learned"           # where it was collected: "learned" (the model) or "physics"
     valid: bool = True               # False: the rig never let the operator try (no RUN, a late start)
     success: bool = False
     end_reason: str = ""
@@ -149,12 +189,18 @@ class Attempt:
         d.pop("actions"), d.pop("source_dir")
         return d
 
+    @property
+    def condition(self) -> str:
+        """The Q2 table's row: the feedback inside the model; "physics on|off" in physics."""
+        return self.feedback if self.world == "learned" else f"{self.world} {self.feedback}"
+
     def line(self) -> str:
         verdict = "SUCCESS" if self.success else ("fail" if self.valid else "INVALID")
         first = f" first at {self.first_success_s:.1f} s" if self.first_success_s is not None else ""
         physics = ("-" if self.physics_success is None else
                    f"{'success' if self.physics_success else 'fail'} ({self.physics_marks_left} marks left)")
-        return (f"seed {self.seed:5d}  feedback {self.feedback:3s}  judge {verdict:7s}{first}  physics {physics}  "
+        return (f"seed {self.seed:5d}  {'' if self.world == 'learned' else self.world + '  '}"
+                f"feedback {self.feedback:3s}  judge {verdict:7s}{first}  physics {physics}  "
                 f"p_max {self.p_success_max:.2f} (first frame {self.p_success_first:.2f})  "
                 f"{self.frames} frames  episode {self.episode_s:.1f} s  wall {self.wall_s:.0f} s  "
                 f"deepest {self.deepest_mm:.1f} mm  felt peak {self.felt_peak_nm:.2f} N·m  "
@@ -165,14 +211,14 @@ def summarize(attempts: list[Attempt]) -> dict:
     """Per condition: attempts, successes, successful demonstrations per minute (of episode
     time, and of wall time with the rig's start-up), attempts per success."""
     out = {}
-    for feedback in sorted({a.feedback for a in attempts}):
-        mine = [a for a in attempts if a.feedback == feedback]
+    for condition in sorted({a.condition for a in attempts}):
+        mine = [a for a in attempts if a.condition == condition]
         valid = [a for a in mine if a.valid]
         successes = sum(a.success for a in valid)
         physics = sum(bool(a.physics_success) for a in valid)
         episode_min = sum(a.episode_s for a in valid) / 60.0
         wall_min = sum(a.wall_s for a in mine) / 60.0
-        out[feedback] = {
+        out[condition] = {
             "attempts": len(valid), "invalid": len(mine) - len(valid), "successes": successes,
             "episode_min": round(episode_min, 3), "wall_min": round(wall_min, 3),
             "successes_per_episode_min": round(successes / episode_min, 3) if episode_min else 0.0,
@@ -215,11 +261,11 @@ def rejudge(attempt: Attempt, judge) -> Attempt:
 
 def summary_table(summary: dict) -> str:
     """The Q2 table: one row per condition."""
-    rows = ["| feedback | attempts (invalid) | judge: successes, per episode-min, per wall-min, attempts/success "
+    rows = ["| condition | attempts (invalid) | judge: successes, per episode-min, per wall-min, attempts/success "
             "| judge passed the untouched scene (≤ 0.5 s) | physics replay: successes, per episode-min, per wall-min, "
             "attempts/success |", "|---|---|---|---|---|"]
-    for feedback, s in summary.items():
-        rows.append(f"| {feedback} | {s['attempts']} ({s['invalid']}) | {s['successes']}, "
+    for condition, s in summary.items():
+        rows.append(f"| {condition} | {s['attempts']} ({s['invalid']}) | {s['successes']}, "
                     f"{s['successes_per_episode_min']:.2f}, {s['successes_per_wall_min']:.2f}, "
                     f"{s['attempts_per_success']:.2f} | {s['judge_void']} of {s['attempts']} | "
                     f"{s['physics_successes']}, {s['physics_successes_per_episode_min']:.2f}, "
@@ -330,7 +376,7 @@ def _stop_rig(proc: subprocess.Popen, timeout_s: float = 40.0) -> None:
 
 
 def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, contexts: Path,
-                    hub: str = DEFAULT_HUB, cap_s: float = EPISODE_CAP_S) -> Attempt:
+                    hub: str = DEFAULT_HUB, cap_s: float = EPISODE_CAP_S, world: str = "learned") -> Attempt:
     """One seed's demonstration through the rig (see the module's docstring)."""
     import cv2
 
@@ -339,11 +385,11 @@ def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, c
     from schemas import EpisodeEvent
 
     launched = time.monotonic()
-    name = episode_name(task, feedback_on, seed)
-    attempt = Attempt(seed=seed, feedback="on" if feedback_on else "off", episode=name)
+    name = episode_name(task, feedback_on, seed, world)
+    attempt = Attempt(seed=seed, feedback="on" if feedback_on else "off", episode=name, world=world)
     context = ensure_context(task, seed, contexts)
     home = context_home(context)
-    overrides = rig_overrides(context.resolve(), home, feedback_on, hub)
+    overrides = rig_overrides(context.resolve(), home, feedback_on, hub, world, task, seed)
     config = COLLECT_CONFIGS[task]
     cfg = load_task(config, overrides)
     rig_dir = Path(out) / "rigs" / name
@@ -375,6 +421,13 @@ def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, c
             raise CollectError(f"the rig's feedback is {status.feedback_enabled}, asked for {feedback_on}")
         predictions = transport.subscriber(topics.WORLD_PREDICTION, keep_all=True)
         leader = transport.subscriber(topics.LEADER_STATE, keep_all=True)
+        settled, settled_by = ArmSettled(home), time.monotonic() + SETTLE_WAIT_S
+        while not any(settled.update(time.monotonic(), state.q, state.enabled) for state in leader.drain()):
+            if time.monotonic() > settled_by or proc.poll() is not None:
+                attempt.valid = False
+                attempt.end_reason = f"the leader did not hold the arm at home within {SETTLE_WAIT_S:g} s of RUN"
+                return attempt
+            time.sleep(0.02)
         watch = EpisodeWatch(home, cap_s=cap_s)
         measures = EpisodeMeasures(task, context)
         frames, times = [], []

@@ -85,6 +85,9 @@ def train_policy(data_dir: Path | str, out_dir: Path | str, cfg: PolicyConfig | 
     blob = None
     if resume is not None:
         policy, blob = load_policy(resume, dev)
+        if "optimizer" not in blob:
+            raise PolicyTrainingError(f"{resume} holds no optimiser state (a shipped policy): resume from "
+                                      f"its training run's policy.pt, or train afresh")
         cfg = policy.cfg
         saved = TrainConfig(**blob.get("train", {}))
         saved.steps = train_cfg.steps  # only the total may change on a resume

@@ -1,0 +1,77 @@
+"""The Q3 / Q4 tables from saved `eval policy --json` runs (hw_core/policy/tables.py)."""
+
+import json
+
+import pytest
+
+from hw_core.policy.evaluate import trial_seed
+from hw_core.policy.tables import PolicyTableError, plot_task, q3_table, q4_table, read_cells
+
+
+def save_cell(directory, task, configuration, world, outcomes, seed=0, extra_lines=()):
+    path = directory / task / f"{configuration}.{world}.jsonl"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lines = list(extra_lines)
+    lines += [json.dumps({"trial": i, "seed": trial_seed(seed, i), "task": task, "world": world, "success": ok,
+                          "steps": 50, "success_step": 40 if ok else None, "sim_s": 5.0, "wall_s": 1.0,
+                          "policy": "p.pt"}) for i, ok in enumerate(outcomes)]
+    lines.append(json.dumps({"summary": True, "task": task, "world": world, "seed": seed,
+                             "trials": len(outcomes), "successes": sum(outcomes)}))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_the_tables_count_each_cells_successes_and_the_gap_between_the_worlds(tmp_path):
+    save_cell(tmp_path, "wipe", "fb_on", "physics", [True, True, False, True])
+    save_cell(tmp_path, "wipe", "fb_on", "learned", [True, True, True, True], extra_lines=["loading…"])
+    save_cell(tmp_path, "wipe", "physics", "physics", [True, False, False, False])
+    cells = read_cells(tmp_path)
+    assert cells["wipe"]["fb_on"]["physics"].successes == 3 and cells["wipe"]["fb_on"]["learned"].rate == 1.0
+    q3 = q3_table(cells, {"fb_on": "with feedback"})
+    assert "| wipe | with feedback | 3/4 |" in q3 and "| wipe | physics | 1/4 |" in q3
+    q4 = q4_table(cells)
+    assert "| wipe | fb_on | 4/4 | 3/4 | +1 |" in q4
+    assert "| wipe | physics | – | 1/4 | – |" in q4   # no in-model cell yet: no gap
+    png = plot_task("wipe", cells["wipe"], tmp_path / "plots" / "wipe.png")
+    assert png.stat().st_size > 1000
+
+
+def test_cells_that_did_not_start_from_the_same_starts_are_refused(tmp_path):
+    save_cell(tmp_path, "wipe", "fb_on", "physics", [True, False], seed=0)
+    save_cell(tmp_path, "wipe", "fb_on", "learned", [True, False], seed=1)
+    with pytest.raises(PolicyTableError, match="same seeded starts"):
+        q4_table(read_cells(tmp_path))
+
+
+def test_a_badly_named_or_empty_cell_says_what_to_do(tmp_path):
+    (tmp_path / "wipe").mkdir()
+    bad = tmp_path / "wipe" / "fb_on.mars.jsonl"
+    bad.write_text("{}\n")
+    with pytest.raises(PolicyTableError, match="<configuration>.<world>.jsonl"):
+        read_cells(tmp_path)
+    bad.unlink()
+    (tmp_path / "wipe" / "fb_on.physics.jsonl").write_text("nothing here\n")
+    with pytest.raises(PolicyTableError, match="no trials"):
+        read_cells(tmp_path)
+    with pytest.raises(PolicyTableError, match="no saved eval policy runs"):
+        read_cells(tmp_path / "empty")
+
+
+def test_a_cell_whose_trials_ran_in_the_other_world_is_refused(tmp_path):
+    path = save_cell(tmp_path, "wipe", "fb_on", "learned", [True])
+    path.rename(path.with_name("fb_on.physics.jsonl"))
+    with pytest.raises(PolicyTableError, match="named physics but its trials ran in learned"):
+        read_cells(tmp_path)
+
+
+def test_the_command_prints_both_tables_and_writes_a_plot_per_task(tmp_path, capsys):
+    from tools.cli import main
+
+    save_cell(tmp_path, "wipe", "fb_on", "physics", [True, False])
+    save_cell(tmp_path, "wipe", "fb_on", "learned", [True, True])
+    assert main(["eval", "policy-tables", str(tmp_path), "--plots", str(tmp_path / "plots"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["wipe"]["fb_on"]["learned"] == {"successes": 2, "trials": 2, "seed": 0}
+    assert (tmp_path / "plots" / "policies_wipe.png").is_file()
+    assert main(["eval", "policy-tables", str(tmp_path / "none")]) == 2
+    assert "no saved eval policy runs" in capsys.readouterr().err
