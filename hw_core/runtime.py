@@ -72,23 +72,40 @@ class LoopTimer:
 
 
 def request_realtime(priority: int) -> str:
-    """Run the calling thread under SCHED_FIFO at `priority`; zenoh's threads, started with the
-    session, stay as they were, and nothing it forks or spawns later inherits it
-    (SCHED_RESET_ON_FORK: a restarted child runs normally). Returns "" when done or not asked for
-    (priority 0), else why not and how to allow it: the caller says so and runs on."""
+    """Run this process's loop under SCHED_FIFO at `priority`: the calling thread and every
+    thread the process has by then — zenoh's, started with its session, which deliver the
+    loop's messages (left at normal priority they wait for a core behind the machine's other
+    work: `bench pipeline`'s real-time hop). Call it once the transport is open. Nothing the
+    process forks or spawns later inherits it (SCHED_RESET_ON_FORK: a restarted child runs
+    normally). Returns "" when done or not asked for (priority 0), else why not and how to
+    allow it: the caller says so and runs on."""
     if priority <= 0:
         return ""
     if not hasattr(os, "sched_setscheduler"):
         return "real-time scheduling: not available on this system"
+    policy, param = os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority)
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+        os.sched_setscheduler(0, policy, param)
     except PermissionError:
         return (f"real-time scheduling (SCHED_FIFO {priority}) not permitted: timing follows the machine's "
                 f"load. Allow it with `sudo setcap cap_sys_nice+ep {os.path.realpath(sys.executable)}` or an "
                 f"rtprio limit in /etc/security/limits.conf, or set [rig] realtime_priority = 0 to not ask")
     except OSError as exc:
         return f"real-time scheduling (SCHED_FIFO {priority}) failed: {exc.strerror}"
+    for tid in process_threads():
+        try:
+            os.sched_setscheduler(tid, policy, param)  # Linux: a thread's id selects that thread
+        except OSError:
+            pass  # the thread has ended since it was listed
     return ""
+
+
+def process_threads() -> list[int]:
+    """The ids of this process's threads (Linux), the caller's among them."""
+    try:
+        return sorted(int(tid) for tid in os.listdir("/proc/self/task"))
+    except OSError:
+        return []
 
 
 class Wakeup:

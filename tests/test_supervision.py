@@ -206,3 +206,38 @@ def test_a_refused_realtime_request_says_how_to_allow_it_or_not_ask(monkeypatch)
     message = request_realtime(20)
     assert "not permitted" in message and "cap_sys_nice" in message and "[rig] realtime_priority = 0" in message
     assert request_realtime(0) == ""          # not asked for: nothing tried, nothing said
+
+
+REALTIME_PROBE = """
+import os, sys
+from hw_core.ports import free_port
+from hw_core.runtime import process_threads, request_realtime
+from hw_core.transport import Transport, TransportConfig
+port = free_port()
+cfg = TransportConfig(rig=f"rt{port}", hub=f"tcp/127.0.0.1:{port}")
+hub = Transport(cfg, "rt_probe", is_hub=True)
+refused = request_realtime(7)
+policies = {tid: os.sched_getscheduler(tid) & 0xFF for tid in process_threads()}
+print(len(policies), sum(p == os.SCHED_FIFO for p in policies.values()), repr(refused))
+hub.close()
+"""
+
+
+def test_a_realtime_process_runs_its_transports_threads_at_its_priority():
+    import os
+    import subprocess
+    import sys
+
+    import pytest
+
+    from tests.rig import REPO
+
+    if os.geteuid() != 0:
+        pytest.skip("SCHED_FIFO needs root or cap_sys_nice here")
+    out = subprocess.run([sys.executable, "-c", REALTIME_PROBE], cwd=REPO, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    threads, realtime, refused = out.stdout.split()
+    assert refused == "''"
+    # zenoh's session starts threads of its own; every one of them runs real-time with the loop.
+    assert int(threads) > 1 and int(realtime) == int(threads), out.stdout

@@ -2,9 +2,14 @@
 zenoh session answering every ping message with the same message on its pong topic, and a
 plain UDP echo on loopback, so that all round trips cross the same process gap.
 
-    python -m hw_core.bench.echo --links LINKS.json --udp-port PORT
+    python -m hw_core.bench.echo --links LINKS.json --udp-port PORT [--realtime-priority P]
+    python -m hw_core.bench.echo --links LINKS.json --udp-port PORT --ping OUT.json --hops N [--realtime-priority P]
 
 LINKS.json maps a link's name to the `[transport]` fields of its session (TransportConfig).
+With `--ping` the process is the other end instead: it times round trips to an echo over each
+link and over UDP, writes them to OUT.json and exits. `--realtime-priority` runs the process,
+its zenoh threads included, as a real-time rig process runs (hw_core/runtime.py
+request_realtime): a real-time link is both ends so run.
 """
 
 import argparse
@@ -14,6 +19,7 @@ import socket
 import sys
 import threading
 
+from hw_core.runtime import request_realtime
 from hw_core.topics import QoS, Topic
 from hw_core.transport import Transport, TransportConfig
 from schemas import CompressedImage, JointState, Prediction
@@ -40,9 +46,14 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--links", required=True)
     parser.add_argument("--udp-port", type=int, required=True)
+    parser.add_argument("--realtime-priority", type=int, default=0)
+    parser.add_argument("--ping", metavar="OUT.json", help="time round trips to an echo instead of echoing")
+    parser.add_argument("--hops", type=int, default=150)
     args = parser.parse_args(argv)
     with open(args.links) as f:
         links = {name: TransportConfig(**fields) for name, fields in json.load(f).items()}
+    if args.ping:
+        return ping(links, args.udp_port, args.ping, args.hops, args.realtime_priority)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -63,10 +74,29 @@ def main(argv=None) -> int:
         for kind in HOP_MESSAGES:
             # Answer on zenoh's own thread, as the UDP echo answers from a blocking recv.
             transport.on_message(ping_topic(kind), transport.publisher(pong_topic(kind)).put)
+    refused = request_realtime(args.realtime_priority)
+    if refused:
+        print(refused, file=sys.stderr)
     stop.wait()
     for transport in transports:
         transport.close()
     udp.close()
+    return 0
+
+
+def ping(links: dict, udp_port: int, out: str, hops: int, realtime_priority: int) -> int:
+    """The pinging end, in a process of its own (see the module's docstring)."""
+    from hw_core.bench.pipeline import _measure_hops, _Pinger
+
+    pingers = [_Pinger(name, cfg) for name, cfg in links.items()]
+    try:
+        refused = request_realtime(realtime_priority)
+        trips = _measure_hops(pingers, udp_port, hops)
+    finally:
+        for pinger in pingers:
+            pinger.close()
+    with open(out, "w") as f:
+        json.dump({"refused": refused, "trips": [[link, kind, values] for (link, kind), values in trips.items()]}, f)
     return 0
 
 

@@ -5,7 +5,9 @@
    publish→receive between two processes (half the ping→pong round trip with an echo
    process) for each local link of HOP_LINKS and each kind of message the rig sends, next to
    a plain UDP round trip of the same bytes to the same echo process, as a ratio. The links
-   are measured interleaved, under the rig's load, each through a hub of its own.
+   are measured interleaved, under the rig's load, each through a hub of its own. Then the tcp
+   link once more between two real-time processes (REALTIME_LINK: how the rig's real-time
+   processes link, their zenoh threads real-time too), against UDP between the same two.
 3. After: deadline misses and latency from the supervisor's last status; the rig's data
    rate into the logger (from its MCAP episode) against the logger's capacity (the same
    records rewritten as fast as the writer goes).
@@ -40,6 +42,10 @@ HOP_LINKS = {
     "unixsock": {"local_link": "unixsock"},
     "tcp_shm": {"local_link": "tcp", "shared_memory_min_bytes": 1024},
 }
+# The same tcp link between two real-time processes (both ends and their zenoh threads under
+# SCHED_FIFO, as the rig's real-time processes run: request_realtime), timed after the others
+# against a UDP round trip between the same two real-time processes.
+REALTIME_LINK, REALTIME_PRIORITY = "tcp_realtime", 20
 ROUTE_TIMEOUT_S = 10.0
 RIG_START_TIMEOUT_S = 30.0
 
@@ -142,6 +148,16 @@ def _hop_rows(trips: dict, configured_link: str) -> list[tuple]:
                 (f"hop_{link}_{kind}_p99_us", percentile(values, 99) / 2, "µs"),
                 (f"hop_{link}_{kind}_over_udp", p50 / udp if udp else 0.0, "× UDP"),
             ]
+    if (REALTIME_LINK, kinds[0]) in trips:
+        for kind in kinds:
+            values, udp = trips[(REALTIME_LINK, kind)], percentile(trips[("udp_realtime", kind)], 50) / 2
+            p50 = percentile(values, 50) / 2
+            rows += [
+                (f"udp_realtime_hop_{kind}_p50_us", udp, "µs (UDP round trip / 2 between the real-time processes)"),
+                (f"hop_{REALTIME_LINK}_{kind}_p50_us", p50, "µs (tcp, both ends real-time)"),
+                (f"hop_{REALTIME_LINK}_{kind}_p99_us", percentile(values, 99) / 2, "µs"),
+                (f"hop_{REALTIME_LINK}_{kind}_over_udp", p50 / udp if udp else 0.0, "× UDP (real-time)"),
+            ]
     # The figures of earlier runs: the task's own link, a joint state.
     task_link = next(name for name, fields in HOP_LINKS.items() if fields == {"local_link": configured_link})
     zenoh = trips[(task_link, "joint_state")]
@@ -153,6 +169,27 @@ def _hop_rows(trips: dict, configured_link: str) -> list[tuple]:
         ("zenoh_over_udp_ratio", percentile(zenoh, 50) / 2 / udp if udp else 0.0, "×"),
     ]
     return rows
+
+
+def _measure_realtime_hops(tmp: Path, hops: int) -> tuple[dict, str]:
+    """Round trips (µs) between a real-time ping process and a real-time echo process over tcp
+    (REALTIME_LINK) and UDP ("udp_realtime"), and why real-time was refused ("" if it was not)."""
+    port, udp_port = free_port(), free_port(socket.SOCK_DGRAM)
+    links_file = tmp / "realtime_link.json"
+    links_file.write_text(json.dumps({REALTIME_LINK: {"local_link": "tcp", "rig": f"hop{port}",
+                                                      "hub": f"tcp/127.0.0.1:{port}"}}))
+    out = tmp / "realtime_trips.json"
+    base = [sys.executable, "-m", "hw_core.bench.echo", "--links", str(links_file), "--udp-port", str(udp_port),
+            "--realtime-priority", str(REALTIME_PRIORITY)]
+    echo = subprocess.Popen(base, cwd=REPO_ROOT)
+    try:
+        subprocess.run(base + ["--ping", str(out), "--hops", str(hops)], cwd=REPO_ROOT, check=True, timeout=120)
+    finally:
+        echo.terminate()
+        echo.wait(5)
+    result = json.loads(out.read_text())
+    trips = {(("udp_realtime" if link == "udp" else link), kind): values for link, kind, values in result["trips"]}
+    return trips, result["refused"]
 
 
 def _logger_capacity(episode: Path) -> tuple[float, float]:
@@ -206,6 +243,9 @@ def run_pipeline_bench(duration_s: float = 10.0, task: str = "demo_replay", hops
                 last_status = (status.drain() or [last_status])[-1]
                 time.sleep(0.05)
             trips = _measure_hops(pingers, udp_port, hops)
+            realtime_trips, realtime_refused = _measure_realtime_hops(Path(tmp), hops)
+            trips |= realtime_trips
+            under_load = rig_proc.poll() is None  # else --duration was too short to time every hop under the rig
             stamps = []
             while True:
                 rig_ended = rig_proc.poll() is not None
@@ -245,6 +285,8 @@ def run_pipeline_bench(duration_s: float = 10.0, task: str = "demo_replay", hops
         ("prediction_latency_p50_ms", last_status.latency_p50_ms if last_status else -1.0, "ms (tick → prediction at the supervisor)"),
         ("prediction_latency_p99_ms", last_status.latency_p99_ms if last_status else -1.0, "ms"),
         *_hop_rows(trips, cfg.transport.local_link),
+        ("hop_realtime_refused", realtime_refused or "no", "(why the real-time link could not run real-time)"),
+        ("hops_all_under_the_rig", "yes" if under_load else "no", "(no: raise --duration)"),
         ("rig_data_rate_msgs_per_s", rig_msgs, "msg/s into the logger"),
         ("rig_data_rate_mb_per_s", rig_mb, "MB/s (MCAP, compressed)"),
         ("logger_capacity_msgs_per_s", cap_msgs, "msg/s"),
