@@ -153,7 +153,30 @@ class ListOf(Spec):
             raise SchemaError(f"{name}: expected {self.length} values, got {len(value)}")
         if len(value) > self.max_len:
             raise SchemaError(f"{name}: more than {self.max_len} values")
+        fast = self._check_numbers(value)
+        if fast is not None:
+            return fast
         return tuple(self.item.check(f"{name}[{i}]", v) for i, v in enumerate(value))
+
+    def _check_numbers(self, value) -> tuple | None:
+        """The common case at a fraction of the per-item cost (a joint state is 40 numbers,
+        checked at every hop): plain floats or ints, all finite and in range, as the item's
+        own check would return them. None: let the per-item check decide and name the culprit."""
+        item = self.item
+        if type(item) is Float:
+            if not _PLAIN_NUMBERS.issuperset(map(type, value)):  # no bool, str, numpy scalar …
+                return None
+            out = tuple(map(float, value))
+            if out and not (math.isfinite(math.fsum(out)) and item.lo <= min(out) and max(out) <= item.hi):
+                return None
+            return out
+        if type(item) is Int:
+            if not _PLAIN_INTS.issuperset(map(type, value)):
+                return None
+            if value and not (item.lo <= min(value) and max(value) <= item.hi):
+                return None
+            return tuple(value)
+        return None
 
     def json_schema(self):
         schema = {"type": "array", "items": self.item.json_schema()}
@@ -163,6 +186,10 @@ class ListOf(Spec):
 
     def to_json(self, value):
         return [self.item.to_json(v) for v in value]
+
+
+_PLAIN_NUMBERS = frozenset((float, int))
+_PLAIN_INTS = frozenset((int,))
 
 
 def Floats(length: int, lo: float = -math.inf, hi: float = math.inf) -> ListOf:

@@ -88,6 +88,25 @@ def test_arbitrary_msgpack_values_decode_or_raise_schema_error(cls, value, data)
             assert type(msg).SCHEMA in REGISTRY
 
 
+def test_the_fast_number_check_lets_nothing_through_the_per_item_check_would_refuse():
+    import numpy as np
+
+    # Plain ints become floats; numpy items and arrays are accepted as before.
+    assert joint_state(q=[0, 1, 2, 3, 4, 5, 6, 7]).q == (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0)
+    assert joint_state(q=list(np.arange(8.0))).q[7] == 7.0 and joint_state(q=np.zeros(8)).q == (0.0,) * 8
+    for bad, message in (([0.0] * 7 + [True], r"q\[7\]: expected a number, got bool"),
+                         ([0.0] * 7 + ["1"], r"q\[7\]: expected a number, got str"),
+                         ([0.0] * 6 + [math.nan, 0.0], r"q\[6\]: nan is not finite"),
+                         ([0.0] * 6 + [-math.inf, 0.0], r"q\[6\]: -inf is not finite"),
+                         ([0.0] * 7 + [100.5], r"q\[7\]: 100.5 outside \[-100.0, 100.0\]")):
+        with pytest.raises(SchemaError, match=message):
+            joint_state(q=bad)
+    with pytest.raises(SchemaError, match=r"motor_state\[2\]: expected an integer, got float"):
+        joint_state(motor_state=[1, 1, 1.0, 1, 1, 1, 1, 1])
+    with pytest.raises(SchemaError, match=r"motor_state\[0\]: 16 outside"):
+        joint_state(motor_state=[16] + [1] * 7)
+
+
 def test_validation_rejects_bad_values_with_the_field_named():
     with pytest.raises(SchemaError, match=r"q\[3\]: nan is not finite"):
         joint_state(q=[0, 0, 0, math.nan, 0, 0, 0, 0])
