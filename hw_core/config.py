@@ -207,6 +207,10 @@ class HapticsConfig:
     kalman_measurement_var: float = 0.01
     # What is rendered: world/prediction's τ̂ (phase 2), or follower/state's measured τ (phase 1).
     source: str = "prediction"
+    # SCHED_FIFO priority of the haptics loop and its zenoh threads (0: normal scheduling), as
+    # [leader] realtime_priority for the CAN loop: predictions reach it without waiting behind
+    # the machine's other work (`bench haptics --realtime-priority`).
+    realtime_priority: int = 0
 
 
 @dataclass

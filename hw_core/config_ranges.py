@@ -63,6 +63,7 @@ RANGES: dict[tuple[str, str], Range] = {
     ("haptics", "lowpass_cutoff_hz"): Range(0.0, 500.0, "Hz", low_open=True),
     ("haptics", "kalman_process_var"): Range(0.0, 1e6, low_open=True),
     ("haptics", "kalman_measurement_var"): Range(0.0, 1e6, low_open=True),
+    ("haptics", "realtime_priority"): Range(0, 98),                 # SCHED_FIFO 1–98, 0 off
     # Logging: the design flushes MCAP chunks at least once a second.
     ("logger", "flush_interval_s"): Range(0.0, 1.0, "s", low_open=True),
     # Transport: a silent peer is dropped after its lease.

@@ -24,7 +24,7 @@ from hw_core.haptics.filters import make_filter
 from hw_core.haptics.freshness import PredictionGate
 from hw_core.haptics.render import HapticRenderer
 from hw_core.robot.model import RobotModel
-from hw_core.runtime import ProcessRuntime, process_args
+from hw_core.runtime import ProcessRuntime, process_args, request_realtime
 from schemas import TorqueCommand
 
 
@@ -56,6 +56,9 @@ def main(argv=None) -> int:
             ticks = rt.transport.subscriber(topics.WORLD_TICK, keep_all=True)
         status_sub = rt.transport.subscriber(topics.SUPERVISOR_STATUS, keep_all=False)
         pub = rt.transport.publisher(topics.LEADER_TORQUE_CMD)
+        refused = request_realtime(h.realtime_priority)
+        if refused:
+            rt.log.warning("[haptics] realtime_priority: %s", refused)
         mode, feedback_enabled, status_at = "STARTING", False, -np.inf
         last, refusal_logged_at = mono_s(), -np.inf
         for cycle in rt.loop(h.rate_hz):

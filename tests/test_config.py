@@ -95,6 +95,7 @@ def test_resolved_json_round_trips(tmp_path):
     ("[rig]\nstatus_rate_hz = 0.5\n", "[rig] status_rate_hz", "[2, 200] Hz"),
     ("[rig]\nrealtime_priority = 99\n", "[rig] realtime_priority", "[0, 98]"),
     ("[leader]\nrealtime_priority = -1\n", "[leader] realtime_priority", "[0, 98]"),
+    ("[haptics]\nrealtime_priority = 99\n", "[haptics] realtime_priority", "[0, 98]"),
     ("[logger]\nflush_interval_s = 5\n", "[logger] flush_interval_s", "(0, 1] s"),
     ("[transport]\nlease_ms = 0\n", "[transport] lease_ms", "[500, 10000] ms"),
     ("[leader]\nvelocity_limit_rad_s = [6, 6, 6, 6, 6, 6, 6, -1]\n",

@@ -17,7 +17,7 @@ def cmd_pipeline(args) -> int:
 def cmd_haptics(args) -> int:
     from hw_core.bench.haptics import run_haptics_bench
 
-    print_report("haptics", run_haptics_bench(args.duration), args.json)
+    print_report("haptics", run_haptics_bench(args.duration, realtime_priority=args.realtime_priority), args.json)
     return 0
 
 
@@ -97,6 +97,8 @@ def register(sub) -> None:
     pipe.set_defaults(func=cmd_pipeline)
     hap = bench.add_parser("haptics", help="CAN loop rate/jitter, prediction→wire latency, smoothness per filter")
     hap.add_argument("--duration", type=float, default=10.0, metavar="S", help="per filter")
+    hap.add_argument("--realtime-priority", type=int, default=0, metavar="P",
+                     help="run the leader's and haptics' loops SCHED_FIFO at P ([leader]/[haptics] realtime_priority)")
     hap.add_argument("--json", action="store_true", help="print one JSON object")
     hap.set_defaults(func=cmd_haptics)
     def cmd_can_loop(args) -> int:

@@ -37,7 +37,7 @@ JOINT = 3  # joint4
 BENCH_HOME = [-0.6564, 0.4507, 0.4398, 1.2, 0.6448, 0.1819, -0.9419, -0.3041]  # rad; joint4 mid-range
 
 
-def _run_filter(filter_kind: str, duration_s: float, step_nm: float) -> dict:
+def _run_filter(filter_kind: str, duration_s: float, step_nm: float, realtime_priority: int = 0) -> dict:
     port = free_port()
     overrides = {
         "transport.hub": f"tcp/127.0.0.1:{port}", "transport.rig": f"benchh{port}",
@@ -46,6 +46,8 @@ def _run_filter(filter_kind: str, duration_s: float, step_nm: float) -> dict:
         # The demo's home has joint4 0.17 rad below its limit, where the bench's own feedback
         # pushes it into the joint-limit guard: sway around mid-range instead.
         "leader.hand.home": BENCH_HOME,
+        # Both loops real-time (their zenoh threads with them), as a lab would run a real arm.
+        "leader.realtime_priority": realtime_priority, "haptics.realtime_priority": realtime_priority,
     }
     cfg = load_task("demo", overrides)
     model = RobotModel.load(cfg.robot.mount)
@@ -144,10 +146,10 @@ def _largest_rate(stamps_ns: np.ndarray, feedback: np.ndarray, at_limit: np.ndar
     return float(np.max(np.abs(feedback[later[ok]] - feedback[ok]) / span)) if ok.any() else 0.0
 
 
-def run_haptics_bench(duration_s: float = 10.0, step_nm: float = 2.0) -> list[tuple]:
-    rows = []
+def run_haptics_bench(duration_s: float = 10.0, step_nm: float = 2.0, realtime_priority: int = 0) -> list[tuple]:
+    rows = [("realtime_priority", realtime_priority, "(SCHED_FIFO of the leader's and haptics' loops; 0: normal)")]
     for kind in ("kalman", "lowpass"):
-        r = _run_filter(kind, duration_s, step_nm)
+        r = _run_filter(kind, duration_s, step_nm, realtime_priority)
         rows += [
             (f"{kind}_can_loop_hz", r["loop_hz"], "Hz (median cycle interval)"),
             (f"{kind}_can_jitter_p50_ms", r["jitter_p50_ms"], "ms"),
