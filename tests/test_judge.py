@@ -189,6 +189,17 @@ def test_eval_policy_learned_runs_trials_inside_the_model(trained, micro_model, 
     assert result.success and result.success_step == 2 and frames == [(32, 32, 3)] * 3
     assert learned_world.run_learned_trial  # noqa: B018 (the trial loop eval policy runs)
 
+    # Full rollouts run on past the judge's first success; the commands sent are replayed in the
+    # trial's physics scene, all of them, and judged by the task's own success().
+    replayed = []
+    monkeypatch.setattr(LearnedWorld, "replay_in_physics",
+                        lambda self, seed, commands: replayed.append((seed, len(commands))) or True)
+    frames.clear()
+    (full,) = evaluate_policy(policy_file, "wipe", world="learned", trials=1, seed=4, max_steps=6,
+                              model=micro_model, judge=trained, full_rollouts=True)
+    assert full.success and full.success_step == 2 and full.steps == 6 and full.replay_success is True
+    assert replayed == [(trial_seed(4, 0), 6)]
+
 
 def test_eval_policy_learned_cli_prints_one_line_per_trial(trained, micro_model, policy_file):
     out = subprocess.run([sys.executable, "-m", "tools.cli", "eval", "policy", "--policy", str(policy_file),
@@ -199,6 +210,8 @@ def test_eval_policy_learned_cli_prints_one_line_per_trial(trained, micro_model,
     lines = [json.loads(line) for line in out.stdout.splitlines()]
     assert [line.get("trial") for line in lines[:2]] == [0, 1] and all(x["world"] == "learned" for x in lines[:2])
     assert lines[2]["summary"] and lines[2]["trials"] == 2 and lines[2]["world"] == "learned"
+    assert all(isinstance(x["replay_success"], bool) for x in lines[:2])
+    assert lines[2]["replay_successes"] == sum(x["replay_success"] for x in lines[:2])
 
 
 def test_eval_policy_learned_without_a_judge_names_the_command(policy_file, micro_model, tmp_path):
@@ -210,6 +223,23 @@ def test_eval_policy_learned_without_a_judge_names_the_command(policy_file, micr
                           "--world", "learned", "--task", "wipe", "--judge", str(tmp_path / "none.pt")],
                          cwd=REPO, capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "hapticworld train judge --task wipe" in out.stderr
+
+
+def test_the_replay_in_physics_is_the_tasks_own_success_of_those_commands(trained, micro_model, monkeypatch):
+    from hw_core.policy.learned_world import LearnedWorld
+
+    with LearnedWorld("wipe", micro_model, trained) as world:
+        start = world.reset(7).q
+        assert world.replay_in_physics(7, [start] * 3) is False          # holding still erases nothing
+        # It replays every command from the seed's own scene and asks the task's success().
+        stepped, resets = [], []
+        reset, step = world.sim.reset, world.sim.step
+        monkeypatch.setattr(world.sim, "reset", lambda seed: resets.append(seed) or reset(seed))
+        monkeypatch.setattr(world.sim, "step", lambda q, render=True: stepped.append(np.array(q)) or step(q, render))
+        monkeypatch.setattr(world.sim, "success", lambda: len(stepped) >= 2)
+        commands = [start + 0.01 * k for k in range(4)]
+        assert world.replay_in_physics(7, commands) is True
+        assert resets == [7] and len(stepped) == 4 and np.allclose(stepped[3], commands[3])
 
 
 def test_erased_marks_are_success_in_the_wipe_world():

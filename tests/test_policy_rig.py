@@ -188,3 +188,66 @@ def test_policy_drives_the_sim_follower_from_its_camera_and_measured_torque(tmp_
         output = stop(proc)
         peer.close()
     assert "policy: exited" not in output, output[-3000:]
+
+
+def policy_task_configs():
+    from hw_core.paths import TASKS
+
+    return sorted(p.stem for p in TASKS.glob("*_policy.toml"))
+
+
+@pytest.mark.parametrize("name", policy_task_configs())
+def test_a_policy_task_drives_inside_its_tasks_shipped_model_with_its_shipped_policy(name):
+    from hw_core.model.shipped import shipped_model_for
+    from hw_core.policy.checkpoint import load_policy, shipped_policy_path
+
+    cfg = load_task(name)
+    task = name.removesuffix("_policy")
+    assert "policy" in cfg.rig.processes and "leader" not in cfg.rig.processes and "viewer" in cfg.rig.processes
+    assert cfg.inference.predictor == "learned"
+    assert cfg.resolve(cfg.inference.learned.model) == shipped_model_for({task}).path.resolve()
+    assert cfg.resolve(cfg.inference.learned.context_episode).is_file()
+    assert cfg.resolve(cfg.policy.checkpoint) == shipped_policy_path(task).resolve()
+    policy, blob = load_policy(cfg.resolve(cfg.policy.checkpoint))
+    assert blob["step"] > 0 and not policy.cfg.image_only    # the torque-conditioned policy
+
+
+def test_the_shipped_wipe_policy_drives_the_rig_inside_the_wipe_model_at_10_hz(tmp_path):
+    """`hapticworld run wipe_policy`, as shipped (its own hub, logger folder and viewer port)."""
+    import http.client
+    import subprocess
+    import sys
+
+    from hw_core.ports import free_port
+    from tests.rig import REPO
+
+    port, viewer_port = free_port(), free_port()
+    rig = {"rig": f"wipepolicy{port}", "hub": f"tcp/127.0.0.1:{port}"}
+    argv = [sys.executable, "-m", "tools.cli", "run", "wipe_policy", "--out", str(tmp_path / "out"),
+            "--set", f'transport.hub="{rig["hub"]}"', "--set", f'transport.rig="{rig["rig"]}"',
+            "--set", f"viewer.port={viewer_port}"]
+    peer = RigPeer(rig)
+    proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert wait_for(lambda: peer.mode() == "RUN", 180), peer.mode()
+        run_ns = peer.first_status("RUN").header.stamp_ns
+        assert wait_for(lambda: len(peer.commands_after(run_ns)) >= 30, 90), len(peer.commands)
+        commands = peer.commands_after(run_ns)[:30]
+        assert all(c.header.source == "policy" for c in commands)
+        span_s = (commands[-1].header.stamp_ns - commands[0].header.stamp_ns) / 1e9
+        assert 7.0 <= (len(commands) - 1) / span_s <= 13.0, span_s
+        # The model steps with the policy's commands, and predicts frames and torques for them.
+        sent = {tuple(np.round(c.q, 9)) for c in peer.commands}
+        with peer.lock:
+            made = [p for p in peer.predictions if tuple(np.round(p.action, 9)) in sent]
+        assert len(made) >= 20 and all(p.predictor == "learned" and p.frame for p in made)
+        assert max(float(np.max(np.abs(p.tau_hat))) for p in made) > 0.5   # the arm's torque, not zeros
+        # The operator view is up beside it.
+        conn = http.client.HTTPConnection("127.0.0.1", viewer_port, timeout=5)
+        conn.request("GET", "/")
+        assert conn.getresponse().status == 200
+        conn.close()
+    finally:
+        output = stop(proc)
+        peer.close()
+    assert "policy: exited" not in output and "inference: exited" not in output, output[-3000:]

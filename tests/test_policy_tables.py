@@ -14,7 +14,8 @@ def save_cell(directory, task, configuration, world, outcomes, seed=0, extra_lin
     lines = list(extra_lines)
     lines += [json.dumps({"trial": i, "seed": trial_seed(seed, i), "task": task, "world": world, "success": ok,
                           "steps": 50, "success_step": 40 if ok else None, "sim_s": 5.0, "wall_s": 1.0,
-                          "policy": "p.pt"}) for i, ok in enumerate(outcomes)]
+                          "policy": "p.pt", "replay_success": (i == 0) if world == "learned" else None})
+              for i, ok in enumerate(outcomes)]
     lines.append(json.dumps({"summary": True, "task": task, "world": world, "seed": seed,
                              "trials": len(outcomes), "successes": sum(outcomes)}))
     path.write_text("\n".join(lines) + "\n")
@@ -30,8 +31,8 @@ def test_the_tables_count_each_cells_successes_and_the_gap_between_the_worlds(tm
     q3 = q3_table(cells, {"fb_on": "with feedback"})
     assert "| wipe | with feedback | 3/4 |" in q3 and "| wipe | physics | 1/4 |" in q3
     q4 = q4_table(cells)
-    assert "| wipe | fb_on | 4/4 | 3/4 | +1 |" in q4
-    assert "| wipe | physics | – | 1/4 | – |" in q4   # no in-model cell yet: no gap
+    assert "| wipe | fb_on | 4/4 | 3/4 | +1 | 1/4 |" in q4     # one in-model trial's commands worked in physics
+    assert "| wipe | physics | – | 1/4 | – | – |" in q4   # no in-model cell yet: no gap
     png = plot_task("wipe", cells["wipe"], tmp_path / "plots" / "wipe.png")
     assert png.stat().st_size > 1000
 

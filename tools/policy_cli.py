@@ -75,27 +75,34 @@ def cmd_eval_policy(args) -> int:
         if not args.policy.is_file():
             return _error(prog, f"no shipped policy for task {args.task!r} ({args.policy}): name one with "
                                 f"--policy CKPT (hapticworld train policy writes <out>/policy.pt)")
-    successes = trials = 0
+    successes = trials = replayed = 0
     try:
         for result in evaluate_policy(args.policy, args.task, world=args.world, trials=args.trials,
                                       seed=args.seed, max_steps=args.max_steps, device=args.device,
-                                      threads=args.threads, model=args.model, judge=args.judge):
+                                      threads=args.threads, model=args.model, judge=args.judge,
+                                      full_rollouts=args.full_rollouts):
             trials += 1
             successes += result.success
+            replayed += bool(result.replay_success)
             if args.json:
                 print(json.dumps(result.as_dict()), flush=True)
             else:
                 outcome = (f"success at step {result.success_step} ({result.success_step / 10:.1f} s)"
                            if result.success else f"fail ({result.steps} steps)")
-                print(f"trial {result.trial + 1}/{args.trials} seed {result.seed}: {outcome}  "
+                replay = ("" if result.replay_success is None else
+                          f"  its commands in physics: {'success' if result.replay_success else 'fail'}")
+                print(f"trial {result.trial + 1}/{args.trials} seed {result.seed}: {outcome}{replay}  "
                       f"[{result.wall_s:.1f} s]", flush=True)
     except (PolicyEvalError, PolicyFileError, JudgeFileError) as exc:
         return _error(prog, str(exc))
     summary = {"summary": True, "task": args.task, "world": args.world, "policy": str(args.policy),
                "seed": args.seed, "trials": trials, "successes": successes,
                "success_rate": successes / trials if trials else 0.0}
+    if args.world == "learned":
+        summary["replay_successes"] = replayed   # the in-model commands replayed in physics
     print(json.dumps(summary) if args.json else
-          f"{args.task} in {args.world}: {successes}/{trials} successes (seed {args.seed})", flush=True)
+          f"{args.task} in {args.world}: {successes}/{trials} successes (seed {args.seed})"
+          + (f"; their commands in physics: {replayed}/{trials}" if args.world == "learned" else ""), flush=True)
     return 0
 
 
@@ -134,6 +141,9 @@ def build_eval_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, default=200, metavar="N", help="rollout cap (default and most: 200 = 20 s)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1, metavar="N", help="torch threads for the policy (default 1)")
+    p.add_argument("--full-rollouts", action="store_true",
+                   help="--world learned: run every trial to the cap (the judge's first success is still the "
+                        "verdict), so that the replay of its commands in physics covers the whole rollout")
     p.add_argument("--json", action="store_true", help="one JSON line per trial, then a summary line")
     p.add_argument("--model", type=Path, metavar="M.pt", help="--world learned: the world model (default: the "
                                                             "task's shipped one, models/*/README.md)")

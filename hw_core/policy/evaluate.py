@@ -52,6 +52,10 @@ class TrialResult:
     sim_s: float                     # simulated time of the rollout
     wall_s: float
     policy: str
+    # Inside the model: the commands the policy sent there, replayed in the trial's physics
+    # scene, judged by the task's success() — what those commands would have done in physics,
+    # free of the judge's error (None for a physics trial).
+    replay_success: bool | None = None
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -80,11 +84,12 @@ def run_trial(world, runner, seed: int, trial: int = 0, max_steps: int = MAX_STE
 def evaluate_policy(checkpoint, task: str, world: str = "physics", trials: int = 20, seed: int = 0,
                     max_steps: int = MAX_STEPS, device: str = "cpu",
                     max_step_rad: float | None = 0.3, threads: int = 1,
-                    model=None, judge=None) -> Iterator[TrialResult]:
+                    model=None, judge=None, full_rollouts: bool = False) -> Iterator[TrialResult]:
     """The trials, one at a time as each ends. `threads`: torch's for the policy's step (one by
     default: at batch 1 a second thread gains little and, on a loaded machine, costs ~20×).
     `model`, `judge` (learned world only): the world model and the success judge, by default
-    the task's shipped ones."""
+    the task's shipped ones; `full_rollouts`: run every trial inside the model to the cap (the
+    judge's first success is still the verdict) so that its replay in physics covers it all."""
     if world not in WORLDS:
         raise PolicyEvalError(f"unknown world {world!r} (physics or learned)")
     if trials < 1 or not 1 <= max_steps <= MAX_STEPS:
@@ -107,7 +112,8 @@ def evaluate_policy(checkpoint, task: str, world: str = "physics", trials: int =
         with LearnedWorld(task, model, judge, device=device) as inside:
             runner.lower, runner.upper = inside.lower, inside.upper
             for i in range(trials):
-                yield run_learned_trial(inside, runner, trial_seed(seed, i), trial=i, max_steps=max_steps)
+                yield run_learned_trial(inside, runner, trial_seed(seed, i), trial=i, max_steps=max_steps,
+                                        full=full_rollouts)
         return
     from hw_core.sim.follower import SimWorld
 

@@ -11,7 +11,9 @@ its frame and torque are the policy's first observation. Each step after that th
 gets what a policy process gets from `world/prediction` (docs/policies.md): the predicted
 frame, `Prediction.action` (the command the step was made for) as q, and τ̂ (zeros for a
 vision-only model); its command steps the model. Success is the judge's verdict on the
-predicted frame (judge.py); the trial ends at the first success, or fails at the cap.
+predicted frame (judge.py); the trial ends at the first success (or, with `full`, runs on to
+the cap), or fails at the cap. Then the commands the policy sent are replayed in the trial's
+physics scene (`replay_success`: what they would have done there, free of the judge's error).
 """
 
 from __future__ import annotations
@@ -71,6 +73,15 @@ class LearnedWorld:
         self.obs = Observation(frame, command.copy(), np.zeros(8) if tau is None else np.asarray(tau, np.float64))
         return self.obs
 
+    def replay_in_physics(self, seed: int, commands) -> bool:
+        """Whether these 10 Hz commands reach the task's success() in the seed's physics scene."""
+        self.sim.reset(seed)
+        succeeded = self.sim.success()
+        for command in commands:
+            self.sim.step(np.asarray(command, np.float64), render=False)
+            succeeded = succeeded or self.sim.success()
+        return bool(succeeded)
+
     def success_probability(self) -> float:
         return self.judge.probability(self.obs.frame)
 
@@ -87,7 +98,8 @@ class LearnedWorld:
         self.close()
 
 
-def run_learned_trial(world: LearnedWorld, runner, seed: int, trial: int = 0, max_steps: int = 200):
+def run_learned_trial(world: LearnedWorld, runner, seed: int, trial: int = 0, max_steps: int = 200,
+                      full: bool = False):
     """One rollout of `runner` (a PolicyRunner) inside `world` from `seed` → TrialResult."""
     from hw_core.policy.evaluate import TrialResult
 
@@ -95,13 +107,16 @@ def run_learned_trial(world: LearnedWorld, runner, seed: int, trial: int = 0, ma
     obs = world.reset(seed)
     runner.reset()
     success_step = 0 if world.success() else None
-    steps = 0
+    steps, commands = 0, []
     with torch.inference_mode():
-        while success_step is None and steps < max_steps:
-            obs = world.step(runner.step(obs.frame, obs.q, obs.tau))
+        while (full or success_step is None) and steps < max_steps:
+            commands.append(runner.step(obs.frame, obs.q, obs.tau))
+            obs = world.step(commands[-1])
             steps += 1
-            if world.success():
+            if success_step is None and world.success():
                 success_step = steps
+    replayed = world.replay_in_physics(seed, commands)
     return TrialResult(trial=trial, seed=seed, task=world.task.name, world="learned",
                        success=success_step is not None, steps=steps, success_step=success_step,
-                       sim_s=steps * 0.1, wall_s=time.monotonic() - started, policy=runner.name)
+                       sim_s=steps * 0.1, wall_s=time.monotonic() - started, policy=runner.name,
+                       replay_success=replayed)

@@ -8,7 +8,9 @@ upper bound); the world is `physics` (the task's `success()`) or `learned` (the 
 on the model's frames).
 
 - Q3: success in physics per configuration.
-- Q4: success inside the model against success in physics, per configuration, with the gap.
+- Q4: success inside the model against success in physics, per configuration, with the gap;
+  beside it, the commands each in-model trial sent replayed in physics (free of the judge's
+  error: how far the model's world let the policy act as it would in physics).
 
 A cell's trials must all be of one task and world; a row whose two cells did not start from the
 same seeded starts (the trials' scene seeds) is refused.
@@ -36,6 +38,8 @@ class Cell:
     trial_seeds: tuple        # each trial's scene seed: the same starts in both worlds
     successes: int
     path: Path
+    # Inside the model: how many trials' commands, replayed in physics, succeeded (None: physics)
+    replay_successes: int | None = None
 
     @property
     def trials(self) -> int:
@@ -74,7 +78,10 @@ def read_cell(path: Path | str) -> Cell:
         raise PolicyTableError(f"{path}: named {world} but its trials ran in {trials[0]['world']}")
     return Cell(task=trials[0]["task"], configuration=configuration, world=world,
                 seed=int(summary.get("seed", -1)), trial_seeds=tuple(int(t["seed"]) for t in trials),
-                successes=sum(bool(t["success"]) for t in trials), path=path)
+                successes=sum(bool(t["success"]) for t in trials), path=path,
+                replay_successes=(sum(bool(t["replay_success"]) for t in trials)
+                                  if world == "learned" and all(t.get("replay_success") is not None for t in trials)
+                                  else None))
 
 
 def read_cells(directory: Path | str) -> dict[str, dict[str, dict[str, Cell]]]:
@@ -109,7 +116,8 @@ def q3_table(cells: dict, labels: dict[str, str] | None = None) -> str:
 def q4_table(cells: dict, labels: dict[str, str] | None = None) -> str:
     """Success inside the model against success in physics, and the gap in trials."""
     labels = labels or {}
-    rows = ["| task | policy | inside the model | in physics | gap (trials) |", "|---|---|---|---|---|"]
+    rows = ["| task | policy | inside the model (judge) | in physics | gap (trials) | the in-model commands in physics |",
+            "|---|---|---|---|---|---|"]
     for task, configurations in cells.items():
         for configuration, worlds in configurations.items():
             learned, physics = worlds.get("learned"), worlds.get("physics")
@@ -120,8 +128,10 @@ def q4_table(cells: dict, labels: dict[str, str] | None = None) -> str:
                                            f"--seed {learned.seed}) and in physics ({physics.trials}, --seed "
                                            f"{physics.seed}) did not start from the same seeded starts")
                 gap = f"{learned.successes - physics.successes:+d}"
+            replay = (f"{learned.replay_successes}/{learned.trials}"
+                      if learned and learned.replay_successes is not None else "–")
             rows.append(f"| {task} | {labels.get(configuration, configuration)} | {_fraction(learned)} | "
-                        f"{_fraction(physics)} | {gap} |")
+                        f"{_fraction(physics)} | {gap} | {replay} |")
     return "\n".join(rows)
 
 
