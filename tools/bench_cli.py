@@ -98,7 +98,8 @@ def register(sub) -> None:
     hap = bench.add_parser("haptics", help="CAN loop rate/jitter, prediction→wire latency, smoothness per filter")
     hap.add_argument("--duration", type=float, default=10.0, metavar="S", help="per filter")
     hap.add_argument("--realtime-priority", type=int, default=0, metavar="P",
-                     help="run the leader's and haptics' loops SCHED_FIFO at P ([leader]/[haptics] realtime_priority)")
+                     help="run the leader's and haptics' loops SCHED_FIFO at P ([leader]/[haptics] "
+                          "realtime_priority; default 0: normal scheduling, as the demo)")
     hap.add_argument("--json", action="store_true", help="print one JSON object")
     hap.set_defaults(func=cmd_haptics)
     def cmd_can_loop(args) -> int:

@@ -37,7 +37,7 @@ JOINT = 3  # joint4
 BENCH_HOME = [-0.6564, 0.4507, 0.4398, 1.2, 0.6448, 0.1819, -0.9419, -0.3041]  # rad; joint4 mid-range
 
 
-def _run_filter(filter_kind: str, duration_s: float, step_nm: float, realtime_priority: int = 0) -> dict:
+def _run_filter(filter_kind: str, duration_s: float, step_nm: float, realtime_priority: int) -> dict:
     port = free_port()
     overrides = {
         "transport.hub": f"tcp/127.0.0.1:{port}", "transport.rig": f"benchh{port}",
@@ -46,7 +46,7 @@ def _run_filter(filter_kind: str, duration_s: float, step_nm: float, realtime_pr
         # The demo's home has joint4 0.17 rad below its limit, where the bench's own feedback
         # pushes it into the joint-limit guard: sway around mid-range instead.
         "leader.hand.home": BENCH_HOME,
-        # Both loops real-time (their zenoh threads with them), as a lab would run a real arm.
+        # Both loops (their zenoh threads with them) SCHED_FIFO, or not (the demo's default).
         "leader.realtime_priority": realtime_priority, "haptics.realtime_priority": realtime_priority,
     }
     cfg = load_task("demo", overrides)
@@ -95,8 +95,12 @@ def _run_filter(filter_kind: str, duration_s: float, step_nm: float, realtime_pr
             transport.close()
             stop_rig(rig)
     stamps = np.array([s.header.stamp_ns for s in collected], dtype=np.int64)
-    feedback = np.array([np.array(s.tau_cmd) - model.gravity(np.array(s.q)) for s in collected])[:, JOINT]
     q = np.array([s.q for s in collected]).reshape(-1, 8)
+    # A state's tau_cmd was computed from the previous cycle's q (the motors' answers to this
+    # cycle's frames come after it is sent, and are the q published with it): its gravity part
+    # is g at the previous state's q. (g at the published q reads the arm's own sway as feedback.)
+    computed_at = np.vstack([q[:1], q[:-1]])
+    feedback = np.array([np.array(s.tau_cmd) - model.gravity(qc) for s, qc in zip(collected, computed_at)])[:, JOINT]
     margin = 1e-3  # rad: the guard acts past the limit; the state's q may be a cycle behind
     at_limit = ((q < model.limits.lower + margin) | (q > model.limits.upper - margin)).any(axis=1)
     intervals_ms = np.diff(stamps) / 1e6
@@ -147,6 +151,7 @@ def _largest_rate(stamps_ns: np.ndarray, feedback: np.ndarray, at_limit: np.ndar
 
 
 def run_haptics_bench(duration_s: float = 10.0, step_nm: float = 2.0, realtime_priority: int = 0) -> list[tuple]:
+    """`realtime_priority`: both loops' SCHED_FIFO priority (0: normal scheduling, as the demo)."""
     rows = [("realtime_priority", realtime_priority, "(SCHED_FIFO of the leader's and haptics' loops; 0: normal)")]
     for kind in ("kalman", "lowpass"):
         r = _run_filter(kind, duration_s, step_nm, realtime_priority)
