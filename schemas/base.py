@@ -251,7 +251,16 @@ class Message:
         return obj
 
     def with_header(self, header: Header):
-        return dataclasses.replace(self, header=header)
+        """The same message under another header (a publisher stamps every message it sends).
+        Its fields were checked when it was made and cannot change since (tuples, bytes,
+        strings in a frozen dataclass), so they are not checked again: a fresh check cost
+        ~30 µs per joint state, at every hop."""
+        if not isinstance(header, Header):
+            raise SchemaError("header: expected a Header")
+        stamped = object.__new__(type(self))
+        stamped.__dict__.update(self.__dict__)
+        object.__setattr__(stamped, "header", header)
+        return stamped
 
     # ---- the JSON log form (MCAP "json" encoding with a JSON Schema, readable by Foxglove)
     def to_json(self) -> dict:

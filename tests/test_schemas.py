@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import msgpack
@@ -105,6 +106,20 @@ def test_the_fast_number_check_lets_nothing_through_the_per_item_check_would_ref
         joint_state(motor_state=[1, 1, 1.0, 1, 1, 1, 1, 1])
     with pytest.raises(SchemaError, match=r"motor_state\[0\]: 16 outside"):
         joint_state(motor_state=[16] + [1] * 7)
+
+
+def test_a_stamped_message_is_the_same_message_under_its_new_header():
+    from schemas.base import Header
+
+    msg = joint_state(q=[0.5] * 8)
+    stamped = msg.with_header(Header(seq=7, source="leader", stamp_ns=123))
+    assert stamped.header.seq == 7 and msg.header.seq == 0          # the original keeps its own
+    assert stamped == dataclasses.replace(msg, header=stamped.header)
+    assert type(stamped).decode(stamped.encode()) == stamped
+    with pytest.raises(SchemaError, match="header: expected a Header"):
+        msg.with_header({"seq": 1})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        stamped.q = (0.0,) * 8                                     # as immutable as any message
 
 
 def test_validation_rejects_bad_values_with_the_field_named():
