@@ -305,7 +305,7 @@ TABLE_LABELS = {
     "fb_on": "torque-conditioned, in-model demos with feedback",
     "fb_off": "torque-conditioned, in-model demos without feedback",
     "image_only": "image-only, demos of the vision-only model",
-    "image_only_fb_on": "image-only, the in-model demos with feedback",
+    "image_only_fb_off": "image-only, in-model demos without feedback (for the vision-only model's)",
     "physics": "torque-conditioned, demos in physics (upper bound)",
 }
 
