@@ -5,7 +5,9 @@ Started by an arm process whose arm is `device = "emulated"`, `emulator = "proce
 (hw_core/arm/device.py `emulator_process`), never by the supervisor: it belongs to that arm
 and lives as long as its bus is open. It prints one line, `emulator ready on port N`, once
 its bus is open, logs to stderr (the arm's log), and stops on SIGTERM, or when the arm process
-dies (PR_SET_PDEATHSIG).
+dies (PR_SET_PDEATHSIG). Where its arm's loop runs real-time (`realtime_priority`), so does
+the emulator: it stands in for motors that answer in hardware, and at normal priority the
+loop would wait for a Python process behind the machine's other work.
 
     python -m processes.arm_emulator --config ARM.json --role leader --parent-pid PID [--run-dir D]
 """
@@ -17,7 +19,7 @@ from hw_core.arm.device import EMULATOR_READY, die_with_parent, emulated_arm, wi
 from hw_core.can.bus import UDP_LOOPBACK, BusConfig, BusOpenError
 from hw_core.can.emulator_server import run_emulated_arm
 from hw_core.config import ConfigError, load_task
-from hw_core.runtime import setup_logging
+from hw_core.runtime import request_realtime, setup_logging
 
 
 def main(argv=None) -> int:
@@ -41,6 +43,9 @@ def main(argv=None) -> int:
         print(f"{EMULATOR_READY}{port.bus.port}", flush=True)
         sys.stdout.close()  # nothing else goes there: nobody reads it after this line
 
+    refused = request_realtime(arm.realtime_priority)
+    if refused:
+        print(f"{args.role}-emulator: realtime_priority: {refused}", file=sys.stderr)
     bus = BusConfig(interface=UDP_LOOPBACK, channel="0", fd=arm.fd, options={"serve": True})
     try:
         run_emulated_arm(bus, emulator, on_ready=ready, wire_log=wire_log_for(args.role, arm, args.run_dir))

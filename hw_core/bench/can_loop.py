@@ -104,8 +104,10 @@ def sleep_loop(rate_hz: float, duration_s: float) -> dict:
     return {**interval_figures(stamps, duration_s), "overruns": timer.overruns}
 
 
-def leader_loop(emulator: str, rate_hz: float, duration_s: float, publish_hz: float = 100.0) -> dict:
-    """The enabled leader loop against an emulated arm (`emulator`: in_process or process)."""
+def leader_loop(emulator: str, rate_hz: float, duration_s: float, publish_hz: float = 100.0,
+                realtime_priority: int = 0) -> dict:
+    """The enabled leader loop against an emulated arm (`emulator`: in_process or process; a
+    process emulator runs at the arm's `realtime_priority`, as arm_can's does)."""
     from hw_core import topics
     from hw_core.arm.device import min_loop_hz, open_arm
     from hw_core.arm.enable import EnableGate, worst_health
@@ -122,7 +124,7 @@ def leader_loop(emulator: str, rate_hz: float, duration_s: float, publish_hz: fl
     port = free_port()
     cfg = load_task("demo", {"transport.hub": f"tcp/127.0.0.1:{port}", "transport.rig": f"benchcan{port}",
                              "leader.loop_hz": rate_hz, "leader.publish_hz": min(publish_hz, rate_hz),
-                             "leader.emulator": emulator})
+                             "leader.emulator": emulator, "leader.realtime_priority": realtime_priority})
     arm, s = cfg.leader, cfg.safety
     model = RobotModel.load(cfg.robot.mount)
     transport = Transport(cfg.transport, "bench-can-loop", is_hub=True)
@@ -262,7 +264,7 @@ def run_can_loop_bench(duration_s: float = 10.0, rate_hz: float = 1000.0,
                        beside: str | None = None, realtime_priority: int = 0) -> list[tuple]:
     """The figures of each loop; with `beside`, while that task's rig (less its leader) runs;
     with `realtime_priority`, the loops run SCHED_FIFO (as `[leader] realtime_priority` runs
-    arm_can's; the rig beside and the emulator process do not inherit it)."""
+    arm_can's, the emulator process with it; the rig beside does not inherit it)."""
     from hw_core.runtime import request_realtime
 
     rows = [("target_hz", rate_hz, "Hz")]
@@ -273,7 +275,8 @@ def run_can_loop_bench(duration_s: float = 10.0, rate_hz: float = 1000.0,
             refused = request_realtime(realtime_priority)
             rows.append(("realtime", refused or f"SCHED_FIFO {realtime_priority}", "(the loops' scheduling)"))
         for name in loops:
-            figures = sleep_loop(rate_hz, duration_s) if name == "sleep" else leader_loop(name, rate_hz, duration_s)
+            figures = (sleep_loop(rate_hz, duration_s) if name == "sleep" else
+                       leader_loop(name, rate_hz, duration_s, realtime_priority=realtime_priority))
             for key, value in figures.items():
                 unit = UNITS.get(key, "µs per cycle, mean" if key.endswith("_us") else "")
                 rows.append((f"{name}_{key}", value, unit))
