@@ -76,10 +76,18 @@ class _Pinger:
         self.hub = Transport(config, f"bench_hub_{name}", is_hub=True)
         self.transport = Transport(config, f"bench_{name}")
         self.arrived = threading.Event()
+        self.arrived_ns = 0
         self.pings = {}
         for kind in HOP_MESSAGES:
-            self.transport.on_message(pong_topic(kind), lambda msg: self.arrived.set())
+            self.transport.on_message(pong_topic(kind), self._on_pong)
             self.pings[kind] = self.transport.publisher(ping_topic(kind))
+
+    def _on_pong(self, msg) -> None:
+        # The pong is received here, in zenoh's callback (as the echo answers in its own):
+        # waking the pinging thread afterwards is the bench's cost, not the hop's, and the UDP
+        # round trip it is compared with has no such wake either.
+        self.arrived_ns = mono_ns()
+        self.arrived.set()
 
     def wait_route(self, messages: dict) -> None:
         """Routes form ~0.5 s after the echo joins: ping each kind until it answers."""
@@ -95,7 +103,7 @@ class _Pinger:
         self.pings[kind].put(msg)
         if not self.arrived.wait(timeout_s):
             return None
-        return (mono_ns() - t0) / 1000.0
+        return (self.arrived_ns - t0) / 1000.0
 
     def close(self) -> None:
         self.transport.close()
