@@ -280,6 +280,17 @@ def test_page_shows_live_frames_torques_and_the_mode(rig, browser):
     assert wait_for(lambda: banner(browser) == "RUN", 45), banner(browser)  # a loaded machine may restart a process first
     processes = text(browser, "status-processes")
     assert "inference" in processes and "viewer" in processes and "DOWN" not in processes
+    assert text(browser, "driver").startswith("the operator at the leader")
+
+
+def test_the_page_says_who_drives():
+    from hw_core.config import load_task
+    from hw_core.viewer.live import page_config
+
+    assert page_config(load_task("wipe_policy"))["driver"] == "the policy models/policies/wipe/policy.pt"
+    assert page_config(load_task("demo"))["driver"] == "the operator at the leader (emulated hand: pose)"
+    replay = load_task("demo", {"rig.processes": ["inference", "viewer"]})
+    assert page_config(replay)["driver"].startswith("nobody")
 
 
 def test_clicks_and_shortcuts_record_episode_events(rig, browser):

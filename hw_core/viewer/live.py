@@ -26,7 +26,18 @@ def page_config(cfg) -> dict:
         "joints": list(JOINT_NAMES),
         "clamp_nm": list(cfg.safety.torque_clamp_nm),
         "processes": list(cfg.rig.processes),
+        "driver": driver(cfg),
     }
+
+
+def driver(cfg) -> str:
+    """Who commands the world: the operator at the leader, or a policy (which one)."""
+    if "policy" in cfg.rig.processes:
+        return f"the policy {cfg.policy.checkpoint}"
+    if "leader" in cfg.rig.processes:
+        hand = cfg.leader.hand.script if cfg.leader.device == "emulated" else ""
+        return f"the operator at the leader{f' (emulated hand: {hand})' if hand else ''}"
+    return "nobody (no leader or policy in this rig)"
 
 
 def prediction_view(p: Prediction) -> dict:

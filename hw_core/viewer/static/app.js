@@ -34,6 +34,7 @@ function showBanner() {
 // ---- torque rows, built once the joints are known
 function onConfig(cfg) {
   config = cfg;
+  $("driver").textContent = cfg.driver;
   traces = cfg.joints.map(() => []);
   const box = $("joints");
   box.textContent = "";
