@@ -559,3 +559,25 @@ def test_emulate_and_scan_across_processes_over_udp_multicast(netns):
             out, _ = emulator.communicate(timeout=20)
     assert emulator.returncode == 0
     assert "stopped after" in out
+
+
+def test_emulate_and_scan_over_udp_loopback_on_this_machine():
+    """`can emulate --interface udp_loopback --channel 0` prints the port it serves on; `can
+    scan` on that port finds the eight motors (no network namespace: 127.0.0.1 only)."""
+    env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
+    emulator = subprocess.Popen([sys.executable, "-m", "tools.cli", "can", "emulate", "--interface", "udp_loopback",
+                                 "--channel", "0", "--duration", "120"],
+                                cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = _wait_for_line(emulator, "emulating OpenArm", timeout_s=60)
+        port = line.split("udp_loopback:")[1].split(";")[0]
+        assert int(port) > 0
+        scan = subprocess.run([sys.executable, "-m", "tools.cli", "can", "scan", "--interface", "udp_loopback",
+                               "--channel", port, "--json"], cwd=REPO, env=env, capture_output=True, text=True,
+                              timeout=120)
+        assert scan.returncode == 0, scan.stderr
+        report = json.loads(scan.stdout)
+        assert report["answered"] == 8 and report["missing"] == []
+    finally:
+        emulator.send_signal(signal.SIGINT)
+        emulator.wait(30)

@@ -1,16 +1,19 @@
 """`hapticworld can ...`: emulate an OpenArm on a CAN bus, scan the motors on a bus.
 
     hapticworld can emulate --interface udp_multicast --channel 239.74.163.2 [--duration S]
+    hapticworld can emulate --interface udp_loopback --channel 0     (prints the port; then
+    hapticworld can scan --interface udp_loopback --channel PORT)
     hapticworld can scan --interface socketcan --channel can0 [--json]
 
 `scan` moves nothing: it sends only refresh requests and register reads (no enable, no command).
 """
 
 import argparse
+import dataclasses
 import json
 import sys
 
-from hw_core.can.bus import ArmConfig, BusConfig, BusOpenError, MotorBus, ScanResult
+from hw_core.can.bus import UDP_LOOPBACK, ArmConfig, BusConfig, BusOpenError, MotorBus, ScanResult
 from hw_core.can.emulator import ArmEmulator, RigidJointsPlant
 from hw_core.can.emulator_server import run_emulated_arm
 
@@ -52,7 +55,9 @@ def _add_bus_arguments(parser: argparse.ArgumentParser, required: bool) -> None:
         "--interface",
         required=required,
         default=None if required else "socketcan",
-        help="python-can interface: socketcan, pcan, slcan, kvaser, virtual, udp_multicast, ...",
+        help="python-can interface: socketcan, pcan, slcan, kvaser, virtual, udp_multicast, ..., or "
+             "udp_loopback (this machine only: `can emulate` serves on --channel PORT, 0 for any free "
+             "port, which it prints; `can scan` talks to that port)",
     )
     parser.add_argument(
         "--channel",
@@ -78,12 +83,15 @@ def _bus_config(args) -> BusConfig:
 
 def run_emulate(args) -> int:
     config = _bus_config(args)
+    if config.interface == UDP_LOOPBACK:  # the emulator's end answers whoever speaks to its port
+        config = dataclasses.replace(config, options={"serve": True})
     emulator = ArmEmulator(RigidJointsPlant())
 
-    def ready(_port) -> None:
+    def ready(port) -> None:
+        channel = port.bus.port if config.interface == UDP_LOOPBACK else config.channel
         print(
             f"emulating OpenArm v10 (8 motors, ids 0x01..0x08 -> 0x11..0x18) on "
-            f"{config.interface}:{config.channel}; Ctrl-C to stop",
+            f"{config.interface}:{channel}; Ctrl-C to stop",
             flush=True,
         )
 
