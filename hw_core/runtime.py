@@ -72,40 +72,54 @@ class LoopTimer:
 
 
 def request_realtime(priority: int) -> str:
-    """Run this process's loop under SCHED_FIFO at `priority`: the calling thread and every
-    thread the process has by then — zenoh's, started with its session, which deliver the
-    loop's messages (left at normal priority they wait for a core behind the machine's other
-    work: `bench pipeline`'s real-time hop). Call it once the transport is open. Nothing the
-    process forks or spawns later inherits it (SCHED_RESET_ON_FORK: a restarted child runs
-    normally). Returns "" when done or not asked for (priority 0), else why not and how to
-    allow it: the caller says so and runs on."""
+    """Run this process's loop under SCHED_FIFO at `priority`: the calling thread, and zenoh's
+    threads, which deliver the loop's messages (left at normal priority they wait for a core
+    behind the machine's other work: `bench pipeline`'s real-time hop). zenoh names its threads
+    (app-0, net-0, rx-0, tx-0, …); those it starts later, as links form, inherit the priority
+    from the thread that starts them. Other threads keep theirs (numpy's BLAS workers spin
+    while they wait for work: at real time they would starve the machine). Nothing the calling
+    thread forks or spawns inherits it (SCHED_RESET_ON_FORK: a restarted child runs normally).
+    Returns "" when done or not asked for (priority 0), else why not and how to allow it: the
+    caller says so and runs on."""
     if priority <= 0:
         return ""
     if not hasattr(os, "sched_setscheduler"):
         return "real-time scheduling: not available on this system"
-    policy, param = os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority)
+    param = os.sched_param(priority)
     try:
-        os.sched_setscheduler(0, policy, param)
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, param)
     except PermissionError:
         return (f"real-time scheduling (SCHED_FIFO {priority}) not permitted: timing follows the machine's "
                 f"load. Allow it with `sudo setcap cap_sys_nice+ep {os.path.realpath(sys.executable)}` or an "
                 f"rtprio limit in /etc/security/limits.conf, or set [rig] realtime_priority = 0 to not ask")
     except OSError as exc:
         return f"real-time scheduling (SCHED_FIFO {priority}) failed: {exc.strerror}"
-    for tid in process_threads():
+    for tid in transport_threads():
         try:
-            os.sched_setscheduler(tid, policy, param)  # Linux: a thread's id selects that thread
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)  # Linux: a thread's id selects that thread
         except OSError:
             pass  # the thread has ended since it was listed
     return ""
 
 
-def process_threads() -> list[int]:
-    """The ids of this process's threads (Linux), the caller's among them."""
+def process_threads() -> dict[int, str]:
+    """This process's threads (Linux): id → name."""
+    threads = {}
     try:
-        return sorted(int(tid) for tid in os.listdir("/proc/self/task"))
+        for tid in os.listdir("/proc/self/task"):
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                threads[int(tid)] = f.read().strip()
     except OSError:
-        return []
+        pass
+    return threads
+
+
+def transport_threads() -> list[int]:
+    """zenoh's threads: those named otherwise than the calling thread (Python's own threads and
+    the BLAS workers carry the process's name)."""
+    threads = process_threads()
+    own = threads.get(threading.get_native_id(), "")
+    return sorted(tid for tid, name in threads.items() if name != own)
 
 
 class Wakeup:

@@ -167,7 +167,9 @@ class ListOf(Spec):
             if not _PLAIN_NUMBERS.issuperset(map(type, value)):  # no bool, str, numpy scalar …
                 return None
             out = tuple(map(float, value))
-            if out and not (math.isfinite(math.fsum(out)) and item.lo <= min(out) and max(out) <= item.hi):
+            # sum(), not math.fsum(): it never raises (an inf or nan sum sends the list to the
+            # per-item check, which raises SchemaError as every receive path expects).
+            if out and not (math.isfinite(sum(out)) and item.lo <= min(out) and max(out) <= item.hi):
                 return None
             return out
         if type(item) is Int:

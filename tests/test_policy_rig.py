@@ -106,8 +106,8 @@ def test_policy_drives_the_rig_at_10_hz_and_stops_on_estop(tmp_path, policy_file
         assert np.all(np.isfinite(q)) and np.all(q >= limits.lower - 1e-9) and np.all(q <= limits.upper + 1e-9)
         assert np.abs(np.diff(q, axis=0)).max() <= 0.3 + 1e-9
         # The world is stepped with the policy's commands: predictions were made for them.
-        sent = {tuple(np.round(c.q, 9)) for c in peer.commands}
         with peer.lock:
+            sent = {tuple(np.round(c.q, 9)) for c in peer.commands}
             used = [tuple(np.round(p.action, 9)) for p in peer.predictions[-30:]]
         assert sum(u in sent for u in used) >= 20, "inference does not step with the policy's commands"
 
@@ -237,8 +237,8 @@ def test_the_shipped_wipe_policy_drives_the_rig_inside_the_wipe_model_at_10_hz(t
         span_s = (commands[-1].header.stamp_ns - commands[0].header.stamp_ns) / 1e9
         assert 7.0 <= (len(commands) - 1) / span_s <= 13.0, span_s
         # The model steps with the policy's commands, and predicts frames and torques for them.
-        sent = {tuple(np.round(c.q, 9)) for c in peer.commands}
         with peer.lock:
+            sent = {tuple(np.round(c.q, 9)) for c in peer.commands}
             made = [p for p in peer.predictions if tuple(np.round(p.action, 9)) in sent]
         assert len(made) >= 20 and all(p.predictor == "learned" and p.frame for p in made)
         assert max(float(np.max(np.abs(p.tau_hat))) for p in made) > 0.5   # the arm's torque, not zeros

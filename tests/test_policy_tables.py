@@ -54,6 +54,10 @@ def test_a_badly_named_or_empty_cell_says_what_to_do(tmp_path):
     (tmp_path / "wipe" / "fb_on.physics.jsonl").write_text("nothing here\n")
     with pytest.raises(PolicyTableError, match="no trials"):
         read_cells(tmp_path)
+    (tmp_path / "wipe" / "fb_on.physics.jsonl").write_text('{"trial": 0, "seed": 1}\n')
+    with pytest.raises(PolicyTableError, match="without task, world, success"):
+        read_cells(tmp_path)
+    (tmp_path / "empty").mkdir()
     with pytest.raises(PolicyTableError, match="no saved eval policy runs"):
         read_cells(tmp_path / "empty")
 
@@ -72,7 +76,7 @@ def test_the_command_prints_both_tables_and_writes_a_plot_per_task(tmp_path, cap
     save_cell(tmp_path, "wipe", "fb_on", "learned", [True, True])
     assert main(["eval", "policy-tables", str(tmp_path), "--plots", str(tmp_path / "plots"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["wipe"]["fb_on"]["learned"] == {"successes": 2, "trials": 2, "seed": 0}
+    assert out["wipe"]["fb_on"]["learned"] == {"successes": 2, "trials": 2, "seed": 0, "replay_successes": 1}
     assert (tmp_path / "plots" / "policies_wipe.png").is_file()
     assert main(["eval", "policy-tables", str(tmp_path / "none")]) == 2
-    assert "no saved eval policy runs" in capsys.readouterr().err
+    assert "no such directory" in capsys.readouterr().err

@@ -99,6 +99,8 @@ def test_the_fast_number_check_lets_nothing_through_the_per_item_check_would_ref
                          ([0.0] * 7 + ["1"], r"q\[7\]: expected a number, got str"),
                          ([0.0] * 6 + [math.nan, 0.0], r"q\[6\]: nan is not finite"),
                          ([0.0] * 6 + [-math.inf, 0.0], r"q\[6\]: -inf is not finite"),
+                         ([math.inf, -math.inf] + [0.0] * 6, r"q\[0\]: inf is not finite"),
+                         ([99.0] * 7 + [1e308], r"q\[7\]: 1e\+308 outside"),
                          ([0.0] * 7 + [100.5], r"q\[7\]: 100.5 outside \[-100.0, 100.0\]")):
         with pytest.raises(SchemaError, match=message):
             joint_state(q=bad)
@@ -106,6 +108,29 @@ def test_the_fast_number_check_lets_nothing_through_the_per_item_check_would_ref
         joint_state(motor_state=[1, 1, 1.0, 1, 1, 1, 1, 1])
     with pytest.raises(SchemaError, match=r"motor_state\[0\]: 16 outside"):
         joint_state(motor_state=[16] + [1] * 7)
+
+
+NUMBER_ITEMS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e308, 1e308),
+                         st.integers(-10**20, 10**20), st.booleans(), st.sampled_from([math.inf, -math.inf, math.nan]))
+
+
+@given(st.lists(NUMBER_ITEMS, min_size=8, max_size=8))
+@settings(max_examples=300, deadline=None)
+def test_the_fast_number_check_and_the_per_item_check_agree_on_anything(items):
+    from schemas.base import Floats
+
+    spec = Floats(8, -1000.0, 1000.0)
+
+    def per_item():
+        return tuple(spec.item.check(f"tau[{i}]", v) for i, v in enumerate(items))
+
+    try:
+        expected = per_item()
+    except SchemaError:
+        with pytest.raises(SchemaError):   # a SchemaError, never another exception type
+            spec.check("tau", items)
+        return
+    assert spec.check("tau", items) == expected
 
 
 def test_a_stamped_message_is_the_same_message_under_its_new_header():

@@ -209,7 +209,7 @@ def test_a_refused_realtime_request_says_how_to_allow_it_or_not_ask(monkeypatch)
 
 
 REALTIME_PROBE = """
-import os, sys
+import json, os, subprocess, sys, time
 from hw_core.ports import free_port
 from hw_core.runtime import process_threads, request_realtime
 from hw_core.transport import Transport, TransportConfig
@@ -217,13 +217,24 @@ port = free_port()
 cfg = TransportConfig(rig=f"rt{port}", hub=f"tcp/127.0.0.1:{port}")
 hub = Transport(cfg, "rt_probe", is_hub=True)
 refused = request_realtime(7)
-policies = {tid: os.sched_getscheduler(tid) & 0xFF for tid in process_threads()}
-print(len(policies), sum(p == os.SCHED_FIFO for p in policies.values()), repr(refused))
+# A peer in another process joins after the request: zenoh starts the link's threads then.
+peer = subprocess.Popen([sys.executable, "-c", "import sys, time; from hw_core.transport import Transport, "
+                         "TransportConfig; t = Transport(TransportConfig(rig=sys.argv[1], hub=sys.argv[2]), 'peer'); "
+                         "time.sleep(30)", cfg.rig, cfg.hub])
+deadline = time.monotonic() + 20
+while time.monotonic() < deadline and not any(n.startswith("rx-") for n in process_threads().values()):
+    time.sleep(0.05)
+time.sleep(0.5)
+threads = {name + "/" + str(tid): os.sched_getscheduler(tid) & 0xFF == os.SCHED_FIFO
+           for tid, name in process_threads().items()}
+peer.kill()
+print(json.dumps({"refused": refused, "threads": threads}))
 hub.close()
 """
 
 
 def test_a_realtime_process_runs_its_transports_threads_at_its_priority():
+    import json
     import os
     import subprocess
     import sys
@@ -232,12 +243,16 @@ def test_a_realtime_process_runs_its_transports_threads_at_its_priority():
 
     from tests.rig import REPO
 
-    if os.geteuid() != 0:
-        pytest.skip("SCHED_FIFO needs root or cap_sys_nice here")
     out = subprocess.run([sys.executable, "-c", REALTIME_PROBE], cwd=REPO, capture_output=True, text=True,
-                         timeout=60)
+                         timeout=90)
     assert out.returncode == 0, out.stderr
-    threads, realtime, refused = out.stdout.split()
-    assert refused == "''"
-    # zenoh's session starts threads of its own; every one of them runs real-time with the loop.
-    assert int(threads) > 1 and int(realtime) == int(threads), out.stdout
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    if result["refused"]:
+        pytest.skip(f"this machine refuses SCHED_FIFO: {result['refused']}")
+    threads = result["threads"]
+    zenoh = {name: fifo for name, fifo in threads.items() if not name.startswith("python")}
+    # Every zenoh thread runs real-time, those of the link made after the request too ...
+    assert any(name.startswith("rx-") for name in zenoh) and all(zenoh.values()), threads
+    # ... and the process's other threads (numpy's BLAS workers) keep their normal priority.
+    others = {name: fifo for name, fifo in threads.items() if name.startswith("python")}
+    assert sum(others.values()) == 1, threads   # the calling thread only

@@ -70,6 +70,8 @@ def cmd_eval_policy(args) -> int:
 
     from hw_core.policy.checkpoint import shipped_policy_path
 
+    if args.full_rollouts and args.world != "learned":
+        return _error(prog, "--full-rollouts is for --world learned (a physics trial ends at its own success())")
     if args.policy is None:
         args.policy = shipped_policy_path(args.task)
         if not args.policy.is_file():
@@ -322,7 +324,8 @@ def cmd_policy_tables(args) -> int:
     plots = [str(plot_task(task, configurations, Path(args.plots) / f"policies_{task}.png", TABLE_LABELS))
              for task, configurations in cells.items()] if args.plots else []
     if args.json:
-        print(json.dumps({task: {c: {w: {"successes": cell.successes, "trials": cell.trials, "seed": cell.seed}
+        print(json.dumps({task: {c: {w: {"successes": cell.successes, "trials": cell.trials, "seed": cell.seed,
+                                         "replay_successes": cell.replay_successes}
                                      for w, cell in worlds.items()} for c, worlds in configurations.items()}
                           for task, configurations in cells.items()} | {"plots": plots}))
     else:

@@ -61,6 +61,7 @@ def main(argv=None) -> int:
     udp.settimeout(0.2)
 
     def udp_echo():
+        request_realtime(args.realtime_priority)  # the UDP baseline's end runs as the zenoh one does
         while not stop.is_set():
             try:
                 data, addr = udp.recvfrom(65536)

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import socket
 import subprocess
@@ -68,6 +69,11 @@ def _hop_messages() -> dict:
     }
 
 
+# Each ping carries its number in a field of its own kind, so that a late pong (from a ping
+# that timed out) is never taken for the answer to the next one.
+TRIP_FIELD = {"joint_state": "feedback_step", "image": "frame_index", "prediction": "step"}
+
+
 class _Pinger:
     """Ping → echo process → pong over one link, for each message kind."""
 
@@ -77,6 +83,7 @@ class _Pinger:
         self.transport = Transport(config, f"bench_{name}")
         self.arrived = threading.Event()
         self.arrived_ns = 0
+        self.trip = 0        # the number of the ping being answered
         self.pings = {}
         for kind in HOP_MESSAGES:
             self.transport.on_message(pong_topic(kind), self._on_pong)
@@ -86,8 +93,11 @@ class _Pinger:
         # The pong is received here, in zenoh's callback (as the echo answers in its own):
         # waking the pinging thread afterwards is the bench's cost, not the hop's, and the UDP
         # round trip it is compared with has no such wake either.
-        self.arrived_ns = mono_ns()
-        self.arrived.set()
+        now = mono_ns()
+        for kind, field_name in TRIP_FIELD.items():
+            if isinstance(msg, HOP_MESSAGES[kind][0]) and getattr(msg, field_name) == self.trip:
+                self.arrived_ns = now
+                self.arrived.set()
 
     def wait_route(self, messages: dict) -> None:
         """Routes form ~0.5 s after the echo joins: ping each kind until it answers."""
@@ -98,6 +108,8 @@ class _Pinger:
                     raise RuntimeError(f"the echo process never answered {kind} over {self.name}")
 
     def round_trip_us(self, kind: str, msg, timeout_s: float = 1.0) -> float | None:
+        self.trip += 1
+        msg = dataclasses.replace(msg, **{TRIP_FIELD[kind]: self.trip})
         self.arrived.clear()
         t0 = mono_ns()
         self.pings[kind].put(msg)

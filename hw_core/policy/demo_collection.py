@@ -425,7 +425,8 @@ def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, c
         while not any(settled.update(time.monotonic(), state.q, state.enabled) for state in leader.drain()):
             if time.monotonic() > settled_by or proc.poll() is not None:
                 attempt.valid = False
-                attempt.end_reason = f"the leader did not hold the arm at home within {SETTLE_WAIT_S:g} s of RUN"
+                attempt.end_reason = (f"the rig exited with code {proc.returncode}" if proc.poll() is not None else
+                                      f"the leader did not hold the arm at home within {SETTLE_WAIT_S:g} s of RUN")
                 return attempt
             time.sleep(0.02)
         watch = EpisodeWatch(home, cap_s=cap_s)

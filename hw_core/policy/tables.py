@@ -66,8 +66,12 @@ def read_cell(path: Path | str) -> Cell:
             raise PolicyTableError(f"{path}:{number}: not JSON ({exc})") from None
         if row.get("summary"):
             summary = row
-        else:
-            trials.append(row)
+            continue
+        missing = [key for key in ("task", "world", "seed", "success") if key not in row]
+        if missing:
+            raise PolicyTableError(f"{path}:{number}: a trial line without {', '.join(missing)} "
+                                   f"(not an `eval policy --json` line)")
+        trials.append(row)
     if not trials:
         raise PolicyTableError(f"{path}: no trials (save `hapticworld eval policy --json` to it)")
     for key in ("task", "world"):
@@ -86,6 +90,8 @@ def read_cell(path: Path | str) -> Cell:
 
 def read_cells(directory: Path | str) -> dict[str, dict[str, dict[str, Cell]]]:
     """{task: {configuration: {world: Cell}}} of every cell under `directory`."""
+    if not Path(directory).is_dir():
+        raise PolicyTableError(f"{directory}: no such directory")
     cells: dict = {}
     for path in sorted(Path(directory).rglob("*.jsonl")):
         cell = read_cell(path)
