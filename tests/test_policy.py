@@ -155,6 +155,25 @@ def synthetic_episodes(n_episodes=4, steps=30, size=64, seed=0):
     return episodes
 
 
+def test_an_idle_start_is_left_out_but_for_the_steps_just_before_the_move():
+    from hw_core.policy.data import IDLE_KEPT, trim_idle_start
+
+    ep = synthetic_episodes(1, steps=30)[0]
+    idle = 12
+    for name in ("frames", "q", "tau", "actions"):
+        arr = getattr(ep, name)
+        setattr(ep, name, np.concatenate([np.repeat(arr[:1], idle, axis=0), arr]))  # waits 12 steps first
+    moved = int(np.argmax(np.abs(ep.actions - ep.actions[0]).max(axis=1) >= 0.05))
+    trimmed = trim_idle_start(ep, 0.05)
+    assert len(trimmed.actions) == len(ep.actions) - (moved - IDLE_KEPT)
+    np.testing.assert_array_equal(trimmed.actions, ep.actions[moved - IDLE_KEPT:])
+    assert len(trimmed.frames) == len(trimmed.q) == len(trimmed.tau) == len(trimmed.actions)
+    assert trim_idle_start(ep, 0.0) is ep                        # 0: every step kept
+    still = synthetic_episodes(1, steps=5)[0]
+    still.actions[:] = still.actions[0]
+    assert trim_idle_start(still, 0.05) is still                 # never moves: kept whole
+
+
 def test_chunk_samples_take_the_next_k_commands_and_pad_the_end():
     ep = synthetic_episodes(1, steps=6)[0]
     samples = ChunkSamples([ep], chunk=4)

@@ -81,6 +81,11 @@ class TrainConfig:
     checkpoint_every: int = 500           # steps; also at the end
     val_batches: int = 4                  # batches of the validation episodes at each checkpoint
     seed: int = 0
+    # An episode's idle start is left out: the steps before its commands first leave the start
+    # pose by this much (rad, any joint), but the last IDLE_KEPT of them (data.trim_idle_start).
+    # A person waits at home before moving; from the same frame and pose ACT cannot tell when,
+    # and learns to stay. 0 keeps every step.
+    idle_start_rad: float = 0.05
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -18,6 +18,7 @@ The joint-position input is the commanded configuration in force (what the world
 toward): it exists in every world (inside the model there is no measured pose), and the
 policy process and `eval policy` feed the same quantity.
 
+Training leaves out each episode's idle start (`trim_idle_start`, `TrainConfig.idle_start_rad`).
 A sample is step j with its target chunk action[j+1 … j+k]; entries past the episode's end
 (or NaN, where a recording lacks them) are padding, masked out of the loss. Steps whose q or
 τ is not finite are not samples. Frames are stored at the policy's image size.
@@ -115,6 +116,25 @@ def load_episodes(data_dir: Path | str, image_size: int, label: str = "any", log
         raise PolicyDataError(f"{data_dir}: no episode with at least 2 steps"
                               + (" among demonstrations marked success" if label == "success" else ""))
     return episodes
+
+
+IDLE_KEPT = 3   # steps of an idle start kept before the move: "from rest, start moving"
+
+
+def trim_idle_start(ep: PolicyEpisode, leave_rad: float) -> PolicyEpisode:
+    """`ep` without its idle start: the steps before its commands first move `leave_rad` from
+    the first one (any joint), less the last IDLE_KEPT of them. An episode that never moves so
+    far is kept whole; leave_rad 0 keeps every episode whole."""
+    if leave_rad <= 0 or len(ep.actions) < 2:
+        return ep
+    away = np.abs(ep.actions - ep.actions[0]).max(axis=1) >= leave_rad
+    if not away.any():
+        return ep
+    start = max(0, int(np.argmax(away)) - IDLE_KEPT)
+    if start == 0:
+        return ep
+    return PolicyEpisode(ep.name, ep.kind, ep.frames[start:], ep.q[start:], ep.tau[start:], ep.actions[start:],
+                         ep.label)
 
 
 class ChunkSamples:

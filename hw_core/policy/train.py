@@ -21,7 +21,7 @@ import torch
 from hw_core.policy.act import ACTPolicy, frames_to_input
 from hw_core.policy.checkpoint import load_policy, read_checkpoint, save_checkpoint
 from hw_core.policy.config import PolicyConfig, TrainConfig
-from hw_core.policy.data import ChunkSamples, PolicyEpisode, load_episodes
+from hw_core.policy.data import ChunkSamples, PolicyEpisode, load_episodes, trim_idle_start
 
 
 class PolicyTrainingError(RuntimeError):
@@ -97,6 +97,11 @@ def train_policy(data_dir: Path | str, out_dir: Path | str, cfg: PolicyConfig | 
         policy = ACTPolicy(cfg).to(dev)
     if episodes is None:
         episodes = load_episodes(data_dir, cfg.image_size, label=label, log=log)
+    before = sum(len(e.actions) for e in episodes)
+    episodes = [trim_idle_start(e, train_cfg.idle_start_rad) for e in episodes]
+    if sum(len(e.actions) for e in episodes) < before:
+        log(f"idle starts left out: {before - sum(len(e.actions) for e in episodes)} of {before} steps "
+            f"(before each episode first moves {train_cfg.idle_start_rad:g} rad)")
     train_eps, val_eps = split_episodes(episodes, train_cfg.val_fraction)
     train_set, val_set = ChunkSamples(train_eps, cfg.chunk), ChunkSamples(val_eps, cfg.chunk)
     if not len(train_set):
