@@ -318,6 +318,10 @@ def cmd_policy_tables(args) -> int:
 
     try:
         cells = read_cells(args.dir)
+        # The paper's rows in its order (TABLE_LABELS), then any other configuration by name.
+        rank = {name: i for i, name in enumerate(TABLE_LABELS)}
+        cells = {task: dict(sorted(rows.items(), key=lambda item: (rank.get(item[0], len(rank)), item[0])))
+                 for task, rows in cells.items()}
         tables = {"q3": q3_table(cells, TABLE_LABELS), "q4": q4_table(cells, TABLE_LABELS)}
     except (PolicyTableError, OSError) as exc:
         return _error(prog, str(exc))
