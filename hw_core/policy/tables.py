@@ -19,6 +19,7 @@ same seeded starts (the trials' scene seeds) is refused.
 from __future__ import annotations
 
 import json
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -150,7 +151,7 @@ def plot_task(task: str, configurations: dict, path: Path | str, labels: dict[st
 
     labels = labels or {}
     names = list(configurations)
-    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(names), 3.6))
+    fig, ax = plt.subplots(figsize=(1.8 + 1.8 * len(names), 4.2))
     width = 0.38
     for offset, world, colour in ((-width / 2, "learned", "#4c78a8"), (width / 2, "physics", "#f58518")):
         rates = [configurations[n][world].rate if world in configurations[n] else 0.0 for n in names]
@@ -161,11 +162,12 @@ def plot_task(task: str, configurations: dict, path: Path | str, labels: dict[st
             cell = configurations[name].get(world)
             ax.annotate(_fraction(cell), (bar.get_x() + bar.get_width() / 2, bar.get_height()),
                         ha="center", va="bottom", fontsize=8)
-    ax.set_xticks(range(len(names)), [labels.get(n, n) for n in names], fontsize=8)
-    ax.set_ylim(0, 1.12)
+    ax.set_xticks(range(len(names)), [textwrap.fill(labels.get(n, n), 24) for n in names], fontsize=8)
+    ax.set_ylim(0, 1.3)
+    ax.set_yticks([0, 0.25, 0.5, 0.75, 1.0])
     ax.set_ylabel("success rate")
     ax.set_title(f"{task}: policies inside the model and in physics")
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=8, loc="upper center", ncol=2, frameon=False)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
