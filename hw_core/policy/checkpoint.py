@@ -33,9 +33,14 @@ class PolicyFileError(RuntimeError):
 
 def save_checkpoint(path: Path | str, policy: ACTPolicy, **extra) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     blob = {"format": FORMAT, "version": VERSION, "config": policy.cfg.to_dict(),
             "model": policy.state_dict(), **extra}
+    return _write(blob, path)
+
+
+def _write(blob: dict, path: Path) -> Path:
+    """Atomically: a temporary file, then a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(blob, tmp)
     os.replace(tmp, path)
@@ -66,12 +71,7 @@ def ship_policy(checkpoint: Path | str, out: Path | str) -> Path:
                      for k, v in blob["model"].items()}
     for key in ("optimizer", "rng"):
         blob.pop(key, None)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    torch.save(blob, tmp)
-    os.replace(tmp, out)
-    return out
+    return _write(blob, Path(out))
 
 
 def shipped_policy_path(task: str) -> Path:

@@ -285,13 +285,10 @@ def replay_in_physics(task: str, seed: int, actions) -> tuple[bool, int | None]:
     """(success, marks left) of these 10 Hz commands in the seed's physics scene: the ground
     truth of what the demonstration did (the judge only sees the model's frames)."""
     from hw_core.sim.follower import SimWorld
+    from hw_core.sim.replay import commands_succeed
 
     with SimWorld(task) as world:
-        world.reset(seed)
-        succeeded = world.success()
-        for q in actions:
-            world.step(np.asarray(q, float), render=False)
-            succeeded = succeeded or world.success()
+        succeeded = commands_succeed(world, seed, actions)
         left = world.task.marks_left() if hasattr(world.task, "marks_left") else None
     return succeeded, left
 

@@ -75,12 +75,9 @@ class LearnedWorld:
 
     def replay_in_physics(self, seed: int, commands) -> bool:
         """Whether these 10 Hz commands reach the task's success() in the seed's physics scene."""
-        self.sim.reset(seed)
-        succeeded = self.sim.success()
-        for command in commands:
-            self.sim.step(np.asarray(command, np.float64), render=False)
-            succeeded = succeeded or self.sim.success()
-        return bool(succeeded)
+        from hw_core.sim.replay import commands_succeed
+
+        return commands_succeed(self.sim, seed, commands)
 
     def success_probability(self) -> float:
         return self.judge.probability(self.obs.frame)

@@ -116,6 +116,18 @@ class ReplaySummary:
     wall_s: float
 
 
+def commands_succeed(world: SimWorld, seed: int, commands) -> bool:
+    """Whether these 10 Hz commands reach the task's success() at any step, in `world` reset
+    from `seed` (no frames rendered, nothing written): the ground truth of what commands made
+    elsewhere — inside the world model — would have done in physics."""
+    world.reset(seed)
+    succeeded = world.success()
+    for q in commands:
+        world.step(np.asarray(q, np.float64), render=False)
+        succeeded = succeeded or world.success()
+    return bool(succeeded)
+
+
 def replay_commands(world: SimWorld, seed: int, commands: np.ndarray, path: Path, metadata_extra: dict,
                     *, start_ns: int, jpeg_quality: int = JPEG_QUALITY, episode: str = "") -> RecordedSteps:
     """Reset `world` from `seed`, step it with `commands` (n, 8) and write the episode to
