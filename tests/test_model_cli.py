@@ -60,6 +60,15 @@ def test_train_both_stages_resume_and_eval(workspace, capsys):
     assert finetuned["normalisation"] == start["normalisation"]
     assert all(torch.equal(start["state_dict"][k], v)  # the frozen autoencoder is the model's own
                for k, v in finetuned["state_dict"].items() if k.startswith("autoencoder."))
+    # Variant (b): the same weights, the head now reading the command embedding too.
+    assert not start["config"]["dynamics"]["torque_reads_action"]
+    reads_command = root / "reads_command"
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(reads_command), "--cache-dir", str(cache),
+                "--init", str(out / "model.pt"), "--steps", "1", "--head-reads-command"]) == 0
+    assert read_checkpoint(reads_command / "model.pt")["config"]["dynamics"]["torque_reads_action"]
+    assert run(["train", "dynamics", *common, "--steps", "7", "--resume", str(out / "dynamics.pt"),
+                "--head-reads-command"]) == 2
+    assert "a resumed run keeps its head" in capsys.readouterr().err
 
     capsys.readouterr()
     assert run(["eval", str(data), "--model", str(out / "model.pt"), "--json", "--out", str(root / "eval"),

@@ -11,6 +11,7 @@ Several GPUs (or CPU processes): `torchrun --nproc-per-node N -m tools.cli train
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -32,7 +33,8 @@ def cmd_train(args) -> int:
         run_training(args.stage, cfg, args.data, out_dir=args.out, steps=args.steps, resume=args.resume,
                      autoencoder=args.autoencoder, init=args.init, batch_size=args.batch_size, lr=args.lr,
                      final_lr_fraction=args.final_lr_fraction,
-                     torque_head=not args.no_torque_head, cache_dir=args.cache_dir, device=args.device)
+                     torque_head=not args.no_torque_head, head_reads_command=args.head_reads_command,
+                     cache_dir=args.cache_dir, device=args.device)
     except (ModelConfigError, DatasetError, TrainingError, ModelFileError) as exc:
         return _error(str(exc))
     return 0
@@ -85,6 +87,10 @@ def register(sub) -> None:
                        help="dynamics only: start from this model file's weights and normalisation "
                             "(fine-tuning, e.g. models/tiny/model.pt on new recordings); a fresh optimiser")
     train.add_argument("--no-torque-head", action="store_true", help="train the vision-only variant")
+    train.add_argument("--head-reads-command", action=argparse.BooleanOptionalAction, default=None,
+                       help="dynamics: the torque head also reads the command embedding (issue 14's variant "
+                            "(b)); --no-head-reads-command the paper's head (default: the config's, or the "
+                            "--init model's)")
     train.add_argument("--batch-size", type=int, metavar="B", help="per process (default: the config's)")
     train.add_argument("--lr", type=float, metavar="LR", help="learning rate after warm-up (default: the config's; "
                                                               "also replaces a resumed run's)")

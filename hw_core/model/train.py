@@ -360,7 +360,7 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
                  autoencoder: Path | str | None = None, init: Path | str | None = None,
                  batch_size: int | None = None, lr: float | None = None,
                  final_lr_fraction: float | None = None, torque_head: bool = True,
-                 cache_dir: Path | str | None = None,
+                 head_reads_command: bool | None = None, cache_dir: Path | str | None = None,
                  device: str | None = None, show_progress: bool = True) -> Path:
     """Everything `hapticworld train` does; returns the checkpoint written."""
     if stage not in STAGES:
@@ -389,6 +389,13 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
         cfg = ModelConfig.from_dict(resume_payload["config"])  # a resumed run keeps its shapes
     elif stage == "dynamics" and not torque_head:
         cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, torque_head=False))
+    if head_reads_command is not None and head_reads_command != cfg.dynamics.torque_reads_action:
+        # Issue 14's variant (b): the head also reads the command embedding. The embedding it reads
+        # has the same width either way (noise + command), so a model file's head loads for both.
+        if stage != "dynamics" or resume_payload is not None:
+            raise TrainingError("--head-reads-command chooses a dynamics run's torque head: give it to a new "
+                                "or --init run (a resumed run keeps its head)")
+        cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, torque_reads_action=head_reads_command))
     ae_payload = ae_path = None
     if stage == "dynamics" and resume_payload is None and init_payload is None:
         ae_path = Path(autoencoder) if autoencoder is not None else out_dir / "autoencoder.pt"
