@@ -103,23 +103,37 @@ def request_realtime(priority: int) -> str:
 
 
 def process_threads() -> dict[int, str]:
-    """This process's threads (Linux): id → name."""
+    """This process's threads (Linux): id → name. A thread that ends while they are listed is
+    left out; the others are all read."""
     threads = {}
     try:
-        for tid in os.listdir("/proc/self/task"):
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return threads
+    for tid in tids:
+        try:
             with open(f"/proc/self/task/{tid}/comm") as f:
                 threads[int(tid)] = f.read().strip()
-    except OSError:
-        pass
+        except OSError:
+            pass  # it has ended since the listing
     return threads
 
 
+# zenoh's threads by their names' prefixes: its runtimes (app-, net-, acc-) and a link's own
+# reader and writer (rx-, tx-), each numbered.
+ZENOH_THREAD_PREFIXES = ("app-", "net-", "acc-", "rx-", "tx-")
+
+
 def transport_threads() -> list[int]:
-    """zenoh's threads: those named otherwise than the calling thread (Python's own threads and
-    the BLAS workers carry the process's name)."""
+    """zenoh's threads: named as zenoh names them, and not as the calling thread is named (a
+    thread that a zenoh callback starts takes that thread's name: it stays as it is). None if
+    the calling thread's own name cannot be read."""
     threads = process_threads()
-    own = threads.get(threading.get_native_id(), "")
-    return sorted(tid for tid, name in threads.items() if name != own)
+    own = threads.get(threading.get_native_id())
+    if own is None:
+        return []
+    return sorted(tid for tid, name in threads.items()
+                  if name != own and name.startswith(ZENOH_THREAD_PREFIXES))
 
 
 class Wakeup:

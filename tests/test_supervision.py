@@ -256,3 +256,21 @@ def test_a_realtime_process_runs_its_transports_threads_at_its_priority():
     # ... and the process's other threads (numpy's BLAS workers) keep their normal priority.
     others = {name: fifo for name, fifo in threads.items() if name.startswith("python")}
     assert sum(others.values()) == 1, threads   # the calling thread only
+
+
+def test_only_zenohs_threads_are_taken_for_the_transports(monkeypatch):
+    import threading
+
+    import hw_core.runtime as runtime
+
+    own = threading.get_native_id()
+    listed = {own: "python", own + 1: "app-0", own + 2: "rx-3", own + 3: "python", own + 4: "tx-0",
+              own + 5: "cv-worker", own + 6: "net-1", own + 7: "acc-0"}
+    monkeypatch.setattr(runtime, "process_threads", lambda: listed)
+    assert runtime.transport_threads() == [own + 1, own + 2, own + 4, own + 6, own + 7]
+    # A thread a zenoh callback started carries that thread's name: left alone when it calls.
+    listed[own] = "rx-3"
+    assert own + 2 not in runtime.transport_threads()
+    # Without the calling thread's own name nothing is raised.
+    del listed[own]
+    assert runtime.transport_threads() == []
