@@ -57,7 +57,10 @@ class Float(Spec):
     def check(self, name, value):
         if not _is_number(value):
             raise SchemaError(f"{name}: expected a number, got {type(value).__name__}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an int beyond every float
+            raise SchemaError(f"{name}: an int of {value.bit_length()} bits is beyond the range of a float") from None
         if not math.isfinite(value):
             raise SchemaError(f"{name}: {value} is not finite")
         if not self.lo <= value <= self.hi:
@@ -166,7 +169,10 @@ class ListOf(Spec):
         if type(item) is Float:
             if not _PLAIN_NUMBERS.issuperset(map(type, value)):  # no bool, str, numpy scalar …
                 return None
-            out = tuple(map(float, value))
+            try:
+                out = tuple(map(float, value))
+            except OverflowError:
+                return None
             # sum(), not math.fsum(): it never raises (an inf or nan sum sends the list to the
             # per-item check, which raises SchemaError as every receive path expects).
             if out and not (math.isfinite(sum(out)) and item.lo <= min(out) and max(out) <= item.hi):

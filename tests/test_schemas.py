@@ -101,7 +101,8 @@ def test_the_fast_number_check_lets_nothing_through_the_per_item_check_would_ref
                          ([0.0] * 6 + [-math.inf, 0.0], r"q\[6\]: -inf is not finite"),
                          ([math.inf, -math.inf] + [0.0] * 6, r"q\[0\]: inf is not finite"),
                          ([99.0] * 7 + [1e308], r"q\[7\]: 1e\+308 outside"),
-                         ([0.0] * 7 + [100.5], r"q\[7\]: 100.5 outside \[-100.0, 100.0\]")):
+                         ([0.0] * 7 + [100.5], r"q\[7\]: 100.5 outside \[-100.0, 100.0\]"),
+                         ([0.0] * 7 + [10 ** 400], r"q\[7\]: an int of 1329 bits is beyond the range of a float")):
         with pytest.raises(SchemaError, match=message):
             joint_state(q=bad)
     with pytest.raises(SchemaError, match=r"motor_state\[2\]: expected an integer, got float"):
@@ -111,7 +112,7 @@ def test_the_fast_number_check_lets_nothing_through_the_per_item_check_would_ref
 
 
 NUMBER_ITEMS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e308, 1e308),
-                         st.integers(-10**20, 10**20), st.booleans(), st.sampled_from([math.inf, -math.inf, math.nan]))
+                         st.integers(-10**20, 10**20), st.integers(10**308, 10**320), st.booleans(), st.sampled_from([math.inf, -math.inf, math.nan]))
 
 
 @given(st.lists(NUMBER_ITEMS, min_size=8, max_size=8))
