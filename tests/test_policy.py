@@ -266,6 +266,13 @@ def test_a_few_steps_reduce_the_loss_and_resume_continues_the_count(tmp_path):
     assert blob2["history"]["step"][-1] == 80 and blob2["train"]["batch_size"] == 16   # the saved settings
     policy, _ = load_policy(path2)
     assert policy.cfg == cfg and not policy.training
+    # A checkpoint written before idle starts were left out goes on training on them.
+    older = read_checkpoint(path2)
+    del older["train"]["idle_start_rad"]
+    torch.save(older, tmp_path / "older.pt")
+    path3 = train_policy(None, tmp_path / "run3", resume=tmp_path / "older.pt", train_cfg=TrainConfig(steps=82),
+                         episodes=episodes, log=lambda m: None, progress=False)
+    assert read_checkpoint(path3)["train"]["idle_start_rad"] == 0.0
     with pytest.raises(Exception, match="already"):
         train_policy(None, tmp_path / "run", resume=path2, train_cfg=TrainConfig(steps=50), episodes=episodes,
                      log=lambda m: None, progress=False)
@@ -292,6 +299,10 @@ def test_a_shipped_policy_acts_as_its_checkpoint_without_the_resume_state(tmp_pa
     with pytest.raises(PolicyTrainingError, match="no optimiser state"):
         train_policy(None, tmp_path / "again", resume=shipped, train_cfg=TrainConfig(steps=8), episodes=episodes,
                      log=lambda m: None, progress=False)
+    with pytest.raises(PolicyFileError, match="over its own training checkpoint"):
+        ship_policy(path, path)
+    assert "optimizer" in read_checkpoint(path)                     # the training checkpoint untouched
+    assert sorted(p.name for p in (tmp_path / "ship").iterdir()) == ["policy.pt"]  # no temporary left
 
 
 def test_a_world_model_file_is_not_a_policy(tmp_path):

@@ -16,6 +16,7 @@ buffers stay float32); `load_policy` runs it in float32.
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import torch
@@ -39,10 +40,17 @@ def save_checkpoint(path: Path | str, policy: ACTPolicy, **extra) -> Path:
 
 
 def _write(blob: dict, path: Path) -> Path:
-    """Atomically: a temporary file, then a rename."""
+    """Atomically: a temporary file of this writer's own beside it, on disk, then a rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(blob, tmp)
+    with tempfile.NamedTemporaryFile(dir=path.parent, prefix=path.name + ".", suffix=".tmp", delete=False) as f:
+        tmp = Path(f.name)
+        try:
+            torch.save(blob, f)
+            f.flush()
+            os.fsync(f.fileno())
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
     os.replace(tmp, path)
     return path
 
@@ -65,6 +73,9 @@ def read_checkpoint(path: Path | str) -> dict:
 
 def ship_policy(checkpoint: Path | str, out: Path | str) -> Path:
     """A copy of a policy checkpoint to ship (see the module's docstring)."""
+    if Path(out).resolve() == Path(checkpoint).resolve():
+        raise PolicyFileError(f"{out}: shipping a policy over its own training checkpoint would drop the "
+                              f"optimiser a --resume needs: ship it to another file")
     blob = read_checkpoint(checkpoint)
     buffers = {"q_mean", "q_std", "tau_mean", "tau_std"}
     blob["model"] = {k: v.half() if v.is_floating_point() and k not in buffers else v

@@ -89,7 +89,8 @@ def train_policy(data_dir: Path | str, out_dir: Path | str, cfg: PolicyConfig | 
             raise PolicyTrainingError(f"{resume} holds no optimiser state (a shipped policy): resume from "
                                       f"its training run's policy.pt, or train afresh")
         cfg = policy.cfg
-        saved = TrainConfig(**blob.get("train", {}))
+        # A checkpoint from before idle starts were left out was trained on them: it goes on so.
+        saved = TrainConfig(**{"idle_start_rad": 0.0, **blob.get("train", {})})
         saved.steps = train_cfg.steps  # only the total may change on a resume
         train_cfg = saved
     else:
