@@ -198,6 +198,7 @@ def test_eval_policy_learned_runs_trials_inside_the_model(trained, micro_model, 
     (full,) = evaluate_policy(policy_file, "wipe", world="learned", trials=1, seed=4, max_steps=6,
                               model=micro_model, judge=trained, full_rollouts=True)
     assert full.success and full.success_step == 2 and full.steps == 6 and full.replay_success is True
+    assert full.full_rollout and full.max_steps == 6    # what the tables read to trust the replay
     assert replayed == [(trial_seed(4, 0), 6)]
 
 
@@ -212,6 +213,7 @@ def test_eval_policy_learned_cli_prints_one_line_per_trial(trained, micro_model,
     assert lines[2]["summary"] and lines[2]["trials"] == 2 and lines[2]["world"] == "learned"
     assert all(isinstance(x["replay_success"], bool) for x in lines[:2])
     assert lines[2]["replay_successes"] == sum(x["replay_success"] for x in lines[:2])
+    assert lines[2]["full_rollouts"] is False and lines[2]["max_steps"] == 2
 
 
 def test_eval_policy_learned_without_a_judge_names_the_command(policy_file, micro_model, tmp_path):

@@ -71,6 +71,21 @@ def test_a_trial_ends_at_the_first_success_and_feeds_the_policy_the_world(policy
     assert all(np.all(np.isfinite(q)) and np.abs(tau).max() > 0 for _, q, tau in seen)   # measured torque (gravity)
 
 
+def test_a_physics_frame_reaches_the_policy_as_the_cameras_frames_reached_its_demos():
+    from hw_core.camera import encode_jpeg
+    from hw_core.model.dataset import decode_frame
+    from hw_core.policy.evaluate import camera_frame
+
+    rgb = np.zeros((64, 64, 3), np.uint8)
+    rgb[..., 0] = 200                                    # red, as rendered
+    rgb[20:40, 20:40] = (10, 200, 30)
+    frame = camera_frame(rgb)
+    assert frame.shape == (64, 64, 3) and frame.dtype == np.uint8
+    assert frame[5, 5, 2] > 150 and frame[5, 5, 0] < 50  # BGR
+    bgr = rgb[..., ::-1].copy()
+    np.testing.assert_array_equal(frame, decode_frame(encode_jpeg(bgr, 64, 64, 85), 64))  # the camera's JPEG
+
+
 def test_the_learned_world_without_a_judge_names_the_command(policy_file, tmp_path):
     # (the learned world itself: tests/test_judge.py)
     with pytest.raises(PolicyEvalError, match="hapticworld train judge --task wipe"):
@@ -88,4 +103,5 @@ def test_the_cli_prints_a_json_line_per_trial_and_a_summary(policy_file):
     assert [line.get("trial") for line in lines[:2]] == [0, 1]
     assert lines[0]["seed"] == trial_seed(3, 0) and lines[0]["steps"] == 3
     assert lines[2] == {"summary": True, "task": "box_pivot", "world": "physics", "policy": str(policy_file),
-                        "seed": 3, "trials": 2, "successes": 0, "success_rate": 0.0}
+                        "seed": 3, "max_steps": 3, "trials": 2, "successes": 0, "success_rate": 0.0}
+    assert lines[0]["max_steps"] == 3 and lines[0]["full_rollout"] is None   # a physics trial

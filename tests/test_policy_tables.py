@@ -8,13 +8,19 @@ from hw_core.policy.evaluate import trial_seed
 from hw_core.policy.tables import PolicyTableError, plot_task, q3_table, q4_table, read_cells
 
 
-def save_cell(directory, task, configuration, world, outcomes, seed=0, extra_lines=()):
+def save_cell(directory, task, configuration, world, outcomes, seed=0, extra_lines=(), policy="p.pt@10",
+              max_steps=50, full=True):
+    """`full`: inside the model, each rollout ran to the cap (--full-rollouts), else a success
+    stopped it at the judge's first success (step 40)."""
     path = directory / task / f"{configuration}.{world}.jsonl"
     path.parent.mkdir(parents=True, exist_ok=True)
     lines = list(extra_lines)
+    stops_early = world == "physics" or not full
     lines += [json.dumps({"trial": i, "seed": trial_seed(seed, i), "task": task, "world": world, "success": ok,
-                          "steps": 50, "success_step": 40 if ok else None, "sim_s": 5.0, "wall_s": 1.0,
-                          "policy": "p.pt", "replay_success": (i == 0) if world == "learned" else None})
+                          "steps": 40 if ok and stops_early else max_steps, "success_step": 40 if ok else None,
+                          "sim_s": 5.0, "wall_s": 1.0, "policy": policy, "max_steps": max_steps,
+                          "full_rollout": full if world == "learned" else None,
+                          "replay_success": (i == 0) if world == "learned" else None})
               for i, ok in enumerate(outcomes)]
     lines.append(json.dumps({"summary": True, "task": task, "world": world, "seed": seed,
                              "trials": len(outcomes), "successes": sum(outcomes)}))
@@ -42,6 +48,24 @@ def test_cells_that_did_not_start_from_the_same_starts_are_refused(tmp_path):
     save_cell(tmp_path, "wipe", "fb_on", "learned", [True, False], seed=1)
     with pytest.raises(PolicyTableError, match="same seeded starts"):
         q4_table(read_cells(tmp_path))
+
+
+def test_in_model_rollouts_stopped_at_the_judges_success_give_no_replay_figure(tmp_path):
+    save_cell(tmp_path, "wipe", "fb_on", "learned", [True, False, True], full=False)
+    cell = read_cells(tmp_path)["wipe"]["fb_on"]["learned"]
+    assert cell.replay_successes is None      # two replays were of the start of a rollout only
+    assert "| wipe | fb_on | 2/3 | – | – | – |" in q4_table(read_cells(tmp_path))
+
+
+def test_cells_of_another_policy_or_step_cap_are_not_compared(tmp_path):
+    save_cell(tmp_path / "a", "wipe", "fb_on", "physics", [True], policy="policy.pt@8000")
+    save_cell(tmp_path / "a", "wipe", "fb_on", "learned", [True], policy="policy.pt@4000")
+    with pytest.raises(PolicyTableError, match="another policy \\(policy.pt@4000 against policy.pt@8000"):
+        q4_table(read_cells(tmp_path / "a"))
+    save_cell(tmp_path / "b", "wipe", "fb_on", "physics", [True], max_steps=100)
+    save_cell(tmp_path / "b", "wipe", "fb_on", "learned", [True])
+    with pytest.raises(PolicyTableError, match="another step cap \\(50 against 100"):
+        q4_table(read_cells(tmp_path / "b"))
 
 
 def test_a_badly_named_or_empty_cell_says_what_to_do(tmp_path):

@@ -98,10 +98,11 @@ def cmd_eval_policy(args) -> int:
     except (PolicyEvalError, PolicyFileError, JudgeFileError) as exc:
         return _error(prog, str(exc))
     summary = {"summary": True, "task": args.task, "world": args.world, "policy": str(args.policy),
-               "seed": args.seed, "trials": trials, "successes": successes,
+               "seed": args.seed, "max_steps": args.max_steps, "trials": trials, "successes": successes,
                "success_rate": successes / trials if trials else 0.0}
     if args.world == "learned":
         summary["replay_successes"] = replayed   # the in-model commands replayed in physics
+        summary["full_rollouts"] = args.full_rollouts
     print(json.dumps(summary) if args.json else
           f"{args.task} in {args.world}: {successes}/{trials} successes (seed {args.seed})"
           + (f"; their commands in physics: {replayed}/{trials}" if args.world == "learned" else ""), flush=True)

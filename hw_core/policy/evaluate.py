@@ -56,9 +56,24 @@ class TrialResult:
     # scene, judged by the task's success() — what those commands would have done in physics,
     # free of the judge's error (None for a physics trial).
     replay_success: bool | None = None
+    max_steps: int | None = None     # the rollout's cap
+    # Inside the model: whether the rollout ran on to the cap past the judge's first success
+    # (--full-rollouts); replay_success is then about the whole rollout, not its start.
+    full_rollout: bool | None = None
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+
+def camera_frame(rgb: np.ndarray) -> np.ndarray:
+    """A physics render (RGB) as the policy's frames came in its demonstrations: BGR, through
+    the camera's JPEG at its size (the physics predictor's frames), decoded."""
+    from hw_core.camera import encode_jpeg
+    from hw_core.model.dataset import decode_frame
+    from hw_core.sim.episodes import JPEG_QUALITY
+
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    return decode_frame(encode_jpeg(bgr, bgr.shape[1], bgr.shape[0], JPEG_QUALITY), bgr.shape[0])
 
 
 def run_trial(world, runner, seed: int, trial: int = 0, max_steps: int = MAX_STEPS) -> TrialResult:
@@ -70,7 +85,7 @@ def run_trial(world, runner, seed: int, trial: int = 0, max_steps: int = MAX_STE
     success_step = 0 if world.success() else None
     steps = 0
     while success_step is None and steps < max_steps:
-        frame = cv2.cvtColor(obs.frames[size], cv2.COLOR_RGB2BGR)
+        frame = camera_frame(obs.frames[size])
         command = runner.step(frame, world.q_cmd.copy(), obs.tau)
         obs = world.step(command)
         steps += 1
@@ -78,7 +93,8 @@ def run_trial(world, runner, seed: int, trial: int = 0, max_steps: int = MAX_STE
             success_step = steps
     return TrialResult(trial=trial, seed=seed, task=world.task.name, world="physics",
                        success=success_step is not None, steps=steps, success_step=success_step,
-                       sim_s=steps * 0.1, wall_s=time.monotonic() - started, policy=runner.name)
+                       sim_s=steps * 0.1, wall_s=time.monotonic() - started, policy=runner.name,
+                       max_steps=max_steps)
 
 
 def evaluate_policy(checkpoint, task: str, world: str = "physics", trials: int = 20, seed: int = 0,

@@ -23,6 +23,8 @@ import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
+from hw_core.policy.evaluate import MAX_STEPS
+
 WORLDS = ("physics", "learned")
 
 
@@ -39,8 +41,11 @@ class Cell:
     trial_seeds: tuple        # each trial's scene seed: the same starts in both worlds
     successes: int
     path: Path
-    # Inside the model: how many trials' commands, replayed in physics, succeeded (None: physics)
+    # Inside the model: how many trials' commands, replayed in physics, succeeded (None: physics,
+    # or a trial stopped at the judge's first success: its replay says nothing of the policy)
     replay_successes: int | None = None
+    policy: str = ""          # the trials' policy, name@step
+    max_steps: int | None = None
 
     @property
     def trials(self) -> int:
@@ -81,12 +86,18 @@ def read_cell(path: Path | str) -> Cell:
             raise PolicyTableError(f"{path}: trials of several {key}s: {sorted(values)}")
     if trials[0]["world"] != world:
         raise PolicyTableError(f"{path}: named {world} but its trials ran in {trials[0]['world']}")
+    policies = {str(t.get("policy", "")) for t in trials}
+    if len(policies) != 1:
+        raise PolicyTableError(f"{path}: trials of several policies: {sorted(policies)}")
+    max_steps = trials[0].get("max_steps", summary.get("max_steps", MAX_STEPS))
+    # A trial run to its cap (to the judge's first success only, it may have stopped at step 0).
+    whole = all(t.get("full_rollout") or t["steps"] >= t.get("max_steps", max_steps) for t in trials)
+    replayed = world == "learned" and whole and all(t.get("replay_success") is not None for t in trials)
     return Cell(task=trials[0]["task"], configuration=configuration, world=world,
                 seed=int(summary.get("seed", -1)), trial_seeds=tuple(int(t["seed"]) for t in trials),
                 successes=sum(bool(t["success"]) for t in trials), path=path,
-                replay_successes=(sum(bool(t["replay_success"]) for t in trials)
-                                  if world == "learned" and all(t.get("replay_success") is not None for t in trials)
-                                  else None))
+                replay_successes=sum(bool(t["replay_success"]) for t in trials) if replayed else None,
+                policy=policies.pop(), max_steps=max_steps)
 
 
 def read_cells(directory: Path | str) -> dict[str, dict[str, dict[str, Cell]]]:
@@ -134,6 +145,11 @@ def q4_table(cells: dict, labels: dict[str, str] | None = None) -> str:
                     raise PolicyTableError(f"{task} / {configuration}: the trials inside the model ({learned.trials}, "
                                            f"--seed {learned.seed}) and in physics ({physics.trials}, --seed "
                                            f"{physics.seed}) did not start from the same seeded starts")
+                for what, a, b in (("policy", learned.policy, physics.policy),
+                                   ("step cap", learned.max_steps, physics.max_steps)):
+                    if a != b:
+                        raise PolicyTableError(f"{task} / {configuration}: the trials inside the model and in physics "
+                                               f"ran with another {what} ({a} against {b}: {learned.path}, {physics.path})")
                 gap = f"{learned.successes - physics.successes:+d}"
             replay = (f"{learned.replay_successes}/{learned.trials}"
                       if learned and learned.replay_successes is not None else "–")
