@@ -133,3 +133,15 @@ def test_the_table_work_area_is_reachable_with_the_tool(task):
                              iterations=150)
                 assert r.position_error_m < 3e-3 and r.rotation_error_rad < 0.02, (x, y, z)
                 assert np.all(ik.model.within_limits(r.q))
+
+
+def test_an_object_pushed_off_the_table_lands_on_the_floor():
+    # Once it fell without end: 14 s later its pose left the schema's range and `sim play` stopped.
+    with SimWorld("kettlebell", image_sizes=()) as world:
+        world.reset(seed=3)
+        world.task.place(world.model, world.data, 0, (0.95, -0.1))   # past the table's far edge
+        for _ in range(20):
+            result = world.step(world.q_cmd, render=False)
+        z = result.object_state["poses"][2]
+        assert -0.01 < z < 0.1, z                                    # on the floor, at rest
+        assert all(abs(v) < 1000 for v in result.object_state["poses"])

@@ -55,7 +55,8 @@ def world_defaults_xml() -> str:
 
 
 def body_and_table_xml() -> str:
-    """The OpenArm body (visual only: the arm's shoulder sits against it), the table, the floor."""
+    """The OpenArm body (visual only: the arm's shoulder sits against it), the table, the floor
+    (solid for the objects only)."""
     x0, x1 = TABLE_X
     y0, y1 = TABLE_Y
     top = TABLE_TOP_Z
@@ -64,7 +65,10 @@ def body_and_table_xml() -> str:
         f'size="0.02 0.02 {_fmt([(top - 0.03) / 2])}" rgba="0.45 0.33 0.22 1"/>'
         for x in (x0 + 0.04, x1 - 0.04) for y in (y0 + 0.04, y1 - 0.04))
     return (
-        '<geom name="floor" class="visual" type="plane" size="3 3 0.1" material="floor"/>'
+        # The floor stops the task's objects (one pushed off the table fell without end, until
+        # its pose left the schema's range 14 s later); the arm never reaches it. Drawn as before.
+        f'<geom name="floor" class="world" type="plane" size="3 3 0.1" material="floor" group="1" '
+        f'contype="{WORLD_BIT}" conaffinity="{WORLD_BIT}"/>'
         # The body: a column with the two shoulders at z ~0.7, and a head on top.
         '<geom name="body_column" class="visual" type="box" pos="-0.04 0 0.38" size="0.06 0.028 0.38" '
         'rgba="0.25 0.26 0.28 1"/>'
