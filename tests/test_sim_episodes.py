@@ -138,6 +138,27 @@ def test_sim_play_and_data_stats_from_the_command_line(tmp_path, capsys):
     assert main(["data", "stats", str(tmp_path / "nothing")]) == 2
 
 
+def test_sim_play_names_an_episode_whose_state_left_its_range(tmp_path, capsys, monkeypatch):
+    import hw_core.sim.episodes as episodes
+    from schemas.base import SchemaError
+
+    real = episodes.generate_episode
+
+    def second_fails(world, seed, path, **kwargs):
+        if path.name.endswith("e0001.mcap"):
+            raise SchemaError("poses[16]: -1011.2 outside [-1000.0, 1000.0]")
+        return real(world, seed, path, **kwargs)
+
+    monkeypatch.setattr(episodes, "generate_episode", second_fails)
+    out = tmp_path / "play"
+    assert main(["sim", "play", "--task", "kettlebell", "--episodes", "3", "--seed", "4", "--out", str(out),
+                 "--duration", "0.5"]) == 1
+    err = capsys.readouterr().err
+    assert "episode kettlebell_s4_e0001 recorded a value outside its message's range (poses[16]" in err
+    assert "the 1 episode(s) before it are in" in err and "--first-index 2" in err
+    assert [f.name for f in out.glob("*.mcap")] == ["kettlebell_s4_e0000.mcap"]
+
+
 def test_physics_predictor_steps_the_scene():
     from hw_core.predictors.base import Predictor, PredictorError
     from hw_core.predictors.physics import PhysicsPredictor

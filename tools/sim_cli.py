@@ -64,6 +64,7 @@ def play_command(args) -> int:
         return USAGE_ERROR
     from hw_core.sim.episodes import episode_name, episode_seed, generate_episode
     from hw_core.sim.follower import SimWorld
+    from schemas.base import SchemaError
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -80,8 +81,17 @@ def play_command(args) -> int:
     with SimWorld(args.task) as world:
         for i, name in enumerate(names):
             index = args.first_index + i
-            summary = generate_episode(world, episode_seed(args.seed, index), out / f"{name}.mcap",
-                                       duration_s=args.duration, episode=name)
+            try:
+                summary = generate_episode(world, episode_seed(args.seed, index), out / f"{name}.mcap",
+                                           duration_s=args.duration, episode=name)
+            except SchemaError as exc:
+                # Every recorded value is checked against its message's range: one out of it is
+                # a state the simulation should never reach (an object that fell through the floor).
+                print(f"\nhapticworld sim play: error: episode {name} recorded a value outside its message's "
+                      f"range ({exc}): the simulation left its valid states, a bug; please report it with this "
+                      f"command. Not written; the {i} episode(s) before it are in {out} (--first-index {index + 1} "
+                      f"goes on after it)", file=sys.stderr)
+                return 1
             successes += summary.success
             contact += summary.contact_fraction
             bar.show(i + 1, f"({name}: {summary.wall_s:.1f} s, {'success' if summary.success else 'no success'})")
