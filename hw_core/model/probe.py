@@ -275,7 +275,9 @@ def plot_probes(result: dict, path: Path) -> Path:
         ax.set_title(f"{result['task']}/{probe['probe']}", fontsize=9)
         ax.grid(True, axis="y", alpha=0.3)
     axes[0][0].legend(fontsize=7, loc="upper left")
-    fig.suptitle("predicted vs physical resistance (torque beyond free motion, as force at the tool)", fontsize=9)
+    # One line where the panels are wide enough for it, two on a single panel's figure.
+    title = "predicted vs physical resistance (torque beyond free motion, as force at the tool)"
+    fig.suptitle(title if len(probes) > 1 else title.replace(" (", "\n("), fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
