@@ -126,8 +126,8 @@ ZENOH_THREAD_PREFIXES = ("app-", "net-", "acc-", "rx-", "tx-")
 
 def transport_threads() -> list[int]:
     """zenoh's threads: named as zenoh names them, and not as the calling thread is named (a
-    thread that a zenoh callback starts takes that thread's name: it stays as it is). None if
-    the calling thread's own name cannot be read."""
+    thread that a zenoh callback starts takes that thread's name: it stays as it is). None at all
+    if the calling thread's own name cannot be read."""
     threads = process_threads()
     own = threads.get(threading.get_native_id())
     if own is None:

@@ -74,12 +74,12 @@ def test_a_trial_ends_at_the_first_success_and_feeds_the_policy_the_world(policy
 def test_a_physics_frame_reaches_the_policy_as_the_cameras_frames_reached_its_demos():
     from hw_core.camera import encode_jpeg
     from hw_core.model.dataset import decode_frame
-    from hw_core.policy.evaluate import camera_frame
+    from hw_core.policy.judge_data import camera_view
 
     rgb = np.zeros((64, 64, 3), np.uint8)
     rgb[..., 0] = 200                                    # red, as rendered
     rgb[20:40, 20:40] = (10, 200, 30)
-    frame = camera_frame(rgb)
+    frame = camera_view(rgb, 64)
     assert frame.shape == (64, 64, 3) and frame.dtype == np.uint8
     assert frame[5, 5, 2] > 150 and frame[5, 5, 0] < 50  # BGR
     bgr = rgb[..., ::-1].copy()

@@ -23,8 +23,9 @@ from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
+
+from hw_core.policy.judge_data import camera_view
 
 WORLDS = ("physics", "learned")
 MAX_STEPS = 200                      # 20 s at 10 Hz
@@ -65,17 +66,6 @@ class TrialResult:
         return asdict(self)
 
 
-def camera_frame(rgb: np.ndarray) -> np.ndarray:
-    """A physics render (RGB) as the policy's frames came in its demonstrations: BGR, through
-    the camera's JPEG at its size (the physics predictor's frames), decoded."""
-    from hw_core.camera import encode_jpeg
-    from hw_core.model.dataset import decode_frame
-    from hw_core.sim.episodes import JPEG_QUALITY
-
-    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-    return decode_frame(encode_jpeg(bgr, bgr.shape[1], bgr.shape[0], JPEG_QUALITY), bgr.shape[0])
-
-
 def run_trial(world, runner, seed: int, trial: int = 0, max_steps: int = MAX_STEPS) -> TrialResult:
     """One rollout of `runner` (a PolicyRunner) in `world` (a SimWorld) from `seed`."""
     size = runner.cfg.image_size
@@ -85,7 +75,8 @@ def run_trial(world, runner, seed: int, trial: int = 0, max_steps: int = MAX_STE
     success_step = 0 if world.success() else None
     steps = 0
     while success_step is None and steps < max_steps:
-        frame = camera_frame(obs.frames[size])
+        # Through the camera's JPEG, as the frames of the policy's demonstrations came.
+        frame = camera_view(obs.frames[size], size)
         command = runner.step(frame, world.q_cmd.copy(), obs.tau)
         obs = world.step(command)
         steps += 1
