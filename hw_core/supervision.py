@@ -81,6 +81,10 @@ class Supervision:
     _pending: dict[int, float] = field(default_factory=dict)   # step → deadline (mono s)
     _arrived: dict[int, float] = field(default_factory=dict)   # step → arrival (mono s)
     _tick_time: dict[int, float] = field(default_factory=dict)
+    _missed_tick_time: dict[int, float] = field(default_factory=dict)  # recent misses: step → tick
+    late_ms: float | None = None          # how late the newest late prediction came (ms after its tick)
+    late_step: int = -1                   # … and its step
+    miss_streak_from: int = -1            # the first step of the current run of misses
 
     def __post_init__(self):
         for name in self.required:
@@ -92,6 +96,9 @@ class Supervision:
         self._tick_time[step] = now
 
     def prediction_arrived(self, step: int, now: float) -> None:
+        if step in self._missed_tick_time:  # after its deadline: say how late (the reason shows it)
+            self.late_ms, self.late_step = (now - self._missed_tick_time.pop(step)) * 1000.0, step
+            return
         if step in self._pending and step not in self._arrived:
             self._arrived[step] = now
             self.latencies_ms.append((now - self._tick_time[step]) * 1000.0)
@@ -112,7 +119,7 @@ class Supervision:
                 break
             arrived = self._arrived.pop(step, None)
             del self._pending[step]
-            self._tick_time.pop(step, None)
+            tick_time = self._tick_time.pop(step, None)
             if arrived is not None and arrived <= deadline:
                 self.consecutive_misses = 0
                 self.ok_streak += 1
@@ -120,6 +127,14 @@ class Supervision:
                     self.degraded, self.degraded_since = False, None
             elif self.first_prediction:  # before the first prediction it is start-up, not a miss
                 missed.append(step)
+                if not self.consecutive_misses:
+                    self.miss_streak_from = step
+                if arrived is not None and tick_time is not None:   # came, but late
+                    self.late_ms, self.late_step = (arrived - tick_time) * 1000.0, step
+                elif tick_time is not None:                          # may yet come: say how late
+                    self._missed_tick_time[step] = tick_time
+                    if len(self._missed_tick_time) > 100:
+                        del self._missed_tick_time[min(self._missed_tick_time)]
                 self.deadline_misses += 1
                 self.consecutive_misses += 1
                 self.ok_streak = 0
@@ -185,11 +200,18 @@ class Supervision:
         if self.degraded:
             if now - self.degraded_since >= self.safety.safe_after_degraded_s:
                 return "SAFE", (f"deadline misses for {now - self.degraded_since:.1f} s "
-                                f"({self.consecutive_misses} in a row)")
-            return "DEGRADED", f"{self.consecutive_misses} deadline misses in a row"
+                                f"({self.consecutive_misses} in a row; {self.miss_account()})")
+            return "DEGRADED", f"{self.consecutive_misses} deadline misses in a row; {self.miss_account()}"
         if self.consecutive_misses:
             return "RUN", "holding the last target (one missed deadline)"
         return "RUN", ""
+
+    def miss_account(self) -> str:
+        """Late or absent, for the reason: a prediction that comes after its deadline points at
+        a slow predictor or a loaded machine, none at all at a lost link or a stuck process."""
+        if self.late_ms is not None and self.late_step >= self.miss_streak_from:
+            return f"the latest prediction came {self.late_ms:.0f} ms after its tick (step {self.late_step})"
+        return f"no prediction has arrived since step {self.miss_streak_from}"
 
     @property
     def latency_p50_ms(self) -> float:

@@ -13,7 +13,8 @@ import time
 import numpy as np
 
 from hw_core import topics
-from hw_core.clock import mono_s
+from hw_core.clock import mono_s, stamp_ns
+from hw_core.late_ticks import LateTicks
 from hw_core.predictors import PredictorError, make_predictor
 from hw_core.predictors.output_guard import OutputGuard
 from hw_core.runtime import ProcessRuntime, process_args
@@ -42,6 +43,7 @@ def main(argv=None) -> int:
         action = np.array(start, dtype=float) if start is not None else np.zeros(N_JOINTS)
         action_stamp_ns = 0
         guard = OutputGuard(predictor.name)
+        late_ticks = LateTicks()
         rt.log.info("predictor %s (%s) ready", predictor.name, predictor.model_id)
         # Poll fast so that a Tick is answered within ~2 ms of its arrival.
         for cycle in rt.loop(500.0):
@@ -55,6 +57,8 @@ def main(argv=None) -> int:
             if not tick_list:
                 continue
             tick = tick_list[-1]  # a late process skips stale ticks rather than queue up
+            if note := late_ticks.seen(tick_list, stamp_ns()):
+                rt.log.warning("%s", note)
             t0 = mono_s()
             try:
                 out = predictor.step(action)

@@ -37,6 +37,16 @@ def stop(proc):
     return proc.stdout.read()
 
 
+def stop_and_report(proc, rig, lines: int = 15) -> str:
+    """stop(proc)'s output and the end of each process's log: what a failed wait on the rig
+    needs to be explained after its temporary directory is gone (as on CI)."""
+    report = [stop(proc)]
+    for log in sorted((rig["out"] / "logs").glob("*.log")):
+        tail = log.read_text(errors="replace").splitlines()[-lines:]
+        report.append(f"--- {log.name} (last {len(tail)} lines)\n" + "\n".join(tail))
+    return "\n".join(report)
+
+
 class StatusWatch:
     """A test-side peer on the rig, reading supervisor/status."""
 

@@ -173,7 +173,7 @@ def test_the_leader_process_renders_the_wall_on_an_arm_emulated_in_another_proce
     import signal
     import subprocess
 
-    from tests.rig import LeaderWatch, StatusWatch, child_pid, make_rig, pressing_into_the_wall, start_rig, stop
+    from tests.rig import LeaderWatch, StatusWatch, child_pid, make_rig, pressing_into_the_wall, start_rig, stop, stop_and_report
 
     def emulators_of(arm_pid):
         return subprocess.run(["pgrep", "-P", str(arm_pid), "-f", "processes.arm_emulator"],
@@ -205,7 +205,7 @@ stiffness_nm_per_rad = 20.0
     watch = leader = None
     try:
         watch, leader = StatusWatch(rig), LeaderWatch(rig, RobotModel.load("body"))
-        assert watch.wait_mode({"RUN"}, 90), stop(proc)
+        assert watch.wait_mode({"RUN"}, 90), stop_and_report(proc, rig)
         state = leader.wait(lambda s: s.enabled and pressing_into_the_wall(leader, s), 60)
         assert state is not None, stop(proc)
         arm_pid = child_pid(rig, "leader")

@@ -22,7 +22,7 @@ from schemas import (
 )
 from schemas.logform import log_records
 from tests.helpers import wait_for, write_replay_episode
-from tests.rig import StatusWatch, make_rig, start_rig, stop
+from tests.rig import StatusWatch, make_rig, start_rig, stop, stop_and_report
 from tools.cli import main as cli_main
 
 pytestmark = pytest.mark.timeout(180)
@@ -216,7 +216,7 @@ def test_demonstrations_recorded_on_a_rig_export_and_read_back(tmp_path):
         commands = watch.transport.publisher(topics.OPERATOR_COMMAND)
         predictions = watch.transport.subscriber(topics.WORLD_PREDICTION, keep_all=True)
         leader = watch.transport.subscriber(topics.LEADER_STATE)
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         # The leader enables its motors once the rig is up and its loop steady: wait for it.
         assert wait_for(lambda: leader.latest() is not None, 30), stop(proc)
 

@@ -26,7 +26,7 @@ from schemas import (CompressedImage, EpisodeEvent, Heartbeat, JointCommand, Joi
                      OperatorCommand, Prediction, SystemStatus, Tick, TorqueCommand)
 from tests.helpers import wait_for
 from hw_core.bench.wire import LeaderWire
-from tests.rig import LeaderWatch, StatusWatch, child_pid, make_rig, pressing_into_the_wall, start_rig, stop
+from tests.rig import LeaderWatch, StatusWatch, child_pid, make_rig, pressing_into_the_wall, start_rig, stop, stop_and_report
 from tests.strategies import messages
 
 pytestmark = pytest.mark.timeout(600)
@@ -93,7 +93,7 @@ def rig(tmp_path_factory):
     transport = Transport(TransportConfig(rig=rig["rig"], hub=rig["hub"]), "fuzz")
     pubs = {topic.name: transport.publisher(topic) for topic, _ in TARGETS}
     try:
-        assert watch.wait_mode({"RUN"}, 90), stop(proc)
+        assert watch.wait_mode({"RUN"}, 90), stop_and_report(proc, rig)
         assert leader.wait(lambda s: s.header.source == "leader" and pressing_into_the_wall(leader, s), 60)
         pids = {name: child_pid(rig, name) for name in ("leader", "haptics", "inference", "logger")}
         yield {**rig, "proc": proc, "pubs": pubs, "pids": pids, "model": model, "watch": watch}

@@ -12,7 +12,7 @@ import pytest
 from hw_core.data.episode_reader import read_episode
 from hw_core.robot.model import RobotModel
 from tests.helpers import wait_for
-from tests.rig import REPO, LeaderWatch, pressing_into_the_wall, StatusWatch, child_pid, make_rig, start_rig, stop
+from tests.rig import REPO, LeaderWatch, pressing_into_the_wall, StatusWatch, child_pid, make_rig, start_rig, stop, stop_and_report
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -72,7 +72,7 @@ def test_sigkill_haptics_leaves_gravity_compensation_only(tmp_path):
     proc = start_rig(rig)
     try:
         watch, leader = StatusWatch(rig), LeaderWatch(rig, RobotModel.load("body"))
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         # Where it is permitted (root: this machine), the loop's thread runs SCHED_FIFO.
         loop_thread_fifo = os.sched_getscheduler(child_pid(rig, "leader")) & 0xFF == os.SCHED_FIFO
         assert loop_thread_fifo or os.geteuid() != 0
@@ -114,7 +114,7 @@ after_s = 3.0
     proc = start_rig(rig)
     try:
         watch = StatusWatch(rig)
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         assert watch.wait_mode({"SAFE"}, 15)
         reason, fault = watch.last.reason, watch.last.fault
         assert "joint3 (DM4340, id 0x03)" in fault and "over-temperature (0xB)" in fault, fault

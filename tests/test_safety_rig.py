@@ -14,7 +14,7 @@ from hw_core import topics
 from hw_core.robot.model import RobotModel
 from hw_core.transport import Transport, TransportConfig
 from tests.helpers import wait_for
-from tests.rig import REPO, LeaderWatch, pressing_into_the_wall, StatusWatch, child_pid, make_rig, start_rig, stop
+from tests.rig import REPO, LeaderWatch, pressing_into_the_wall, StatusWatch, child_pid, make_rig, start_rig, stop, stop_and_report
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -80,7 +80,7 @@ def test_estop_zeroes_the_feedback_on_the_wire_at_once_and_is_confirmed(tmp_path
     rig, proc, watch, leader = pressing_rig(tmp_path, "estop")
     first_estop = FirstEstop(rig)
     try:
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         assert leader.wait(lambda s: pressing_into_the_wall(leader, s), 60), stop(proc)
         estop = subprocess.run([sys.executable, "-m", "tools.cli", "estop", "--task", str(rig["config"])],
                                cwd=REPO, capture_output=True, text=True, timeout=60)
@@ -112,7 +112,7 @@ def test_a_hung_inference_leaves_no_predicted_torque_on_the_wire(tmp_path):
     predictions = PredictionWatch(rig)
     pid = None
     try:
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         assert leader.wait(lambda s: pressing_into_the_wall(leader, s), 60), stop(proc)
         pid = child_pid(rig, "inference")
         os.kill(pid, signal.SIGSTOP)
@@ -140,7 +140,7 @@ def test_a_predictor_producing_garbage_is_refused_and_drives_the_rig_to_safe(tmp
     proc = start_rig(rig)
     watch = StatusWatch(rig)
     try:
-        assert watch.wait_mode({"SAFE"}, 60), stop(proc)
+        assert watch.wait_mode({"SAFE"}, 60), stop_and_report(proc, rig)
         assert watch.wait_for_reason("predictor virtual_wall: joint4", 30), watch.last
         pid = child_pid(rig, "inference")
         assert not watch.wait_mode({"RUN"}, 2.0)
@@ -164,7 +164,7 @@ def test_supervisor_death_fades_feedback_then_ramps_gravity_out_on_the_wire(tmp_
     proc = start_rig(rig)
     watch, leader = StatusWatch(rig), LeaderWatch(rig, RobotModel.load("body"))
     try:
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         assert leader.wait(lambda s: pressing_into_the_wall(leader, s), 60), stop(proc)
         leader_pid = child_pid(rig, "leader")
         proc.kill()                                   # the supervisor dies (SIGKILL)
@@ -210,7 +210,7 @@ def test_missed_deadlines_fade_feedback_off_the_wire_then_reach_safe(tmp_path):
     modes = []
     pid = None
     try:
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         assert leader.wait(lambda s: pressing_into_the_wall(leader, s), 60), stop(proc)
         pid = child_pid(rig, "inference")
         transport = watch.transport

@@ -59,6 +59,7 @@ def test_late_prediction_is_a_miss():
     sup.prediction_arrived(1, 0.1 + PERIOD + 0.01)      # after its deadline
     sup.check_deadlines(0.1 + PERIOD + 0.02)
     assert sup.deadline_misses == 1
+    assert abs(sup.late_ms - 110.0) < 1e-6 and sup.late_step == 1   # the reason says how late
 
 
 def test_dead_or_hung_process_is_safe_until_back():
@@ -274,3 +275,26 @@ def test_only_zenohs_threads_are_taken_for_the_transports(monkeypatch):
     # Without the calling thread's own name nothing is raised.
     del listed[own]
     assert runtime.transport_threads() == []
+
+
+def test_the_reason_tells_late_predictions_from_none_at_all():
+    sup = make(degraded_after_misses=2, safe_after_degraded_s=1.0)
+    for k in range(3):
+        step(sup, k, True)
+    for k in range(3, 6):                                # nothing comes
+        mode, reason = step(sup, k, False)
+    assert mode == "DEGRADED" and reason.endswith("no prediction has arrived since step 3"), reason
+    # Step 4's prediction turns up 250 ms after its tick, long after its deadline.
+    sup.prediction_arrived(4, 4 * PERIOD + 0.25)
+    mode, reason = step(sup, 6, False)
+    assert "the latest prediction came 250 ms after its tick (step 4)" in reason, reason
+    for k in range(7, 20):
+        mode, reason = step(sup, k, False)
+    assert mode == "SAFE" and reason.startswith("deadline misses for"), reason
+    assert "(step 4)" in reason
+    # A new run of misses after recovery starts its own account.
+    for k in range(20, 25):
+        step(sup, k, True)
+    for k in range(25, 28):
+        mode, reason = step(sup, k, False)
+    assert reason.endswith("no prediction has arrived since step 25"), reason

@@ -19,7 +19,7 @@ from hw_core.viewer import LiveChannels, ViewerServer
 from hw_core.viewer.commands import COMMANDS, CommandError, parse_command
 from schemas import EpisodeEvent, OperatorCommand
 from tests.helpers import free_port, wait_for, write_replay_episode
-from tests.rig import StatusWatch, child_pid, make_rig, start_rig, stop
+from tests.rig import StatusWatch, child_pid, make_rig, start_rig, stop, stop_and_report
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -216,7 +216,7 @@ def rig(tmp_path_factory, browser):
     proc = start_rig(rig)
     watch = StatusWatch(rig)
     try:
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         rig["watch"] = watch
         yield rig
     finally:
