@@ -70,6 +70,26 @@ def test_train_both_stages_resume_and_eval(workspace, capsys):
                 "--head-reads-command"]) == 2
     assert "a resumed run keeps its head" in capsys.readouterr().err
 
+    # A readout refit: a new, wider head trained alone; the trunk stays the model's, bit for bit.
+    refit = root / "refit"
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(refit), "--cache-dir", str(cache),
+                "--init", str(out / "model.pt"), "--steps", "2", "--head-only", "--torque-hidden", "24"]) == 0
+    before, after = read_checkpoint(out / "model.pt"), read_checkpoint(refit / "model.pt")
+    assert after["config"]["dynamics"]["torque_hidden"] == 24 and after["config"]["train_dynamics"]["head_only"]
+    head = "dynamics.torque_head."
+    assert all(torch.equal(before["state_dict"][k], v) for k, v in after["state_dict"].items() if not k.startswith(head))
+    assert after["state_dict"][head + "mlp.0.weight"].shape[0] == 24
+    # Resumed, it stays head-only (the trunk still the model's).
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(refit), "--cache-dir", str(cache),
+                "--resume", str(refit / "dynamics.pt"), "--steps", "3"]) == 0
+    resumed = read_checkpoint(refit / "model.pt")
+    assert resumed["step"] == 3
+    assert all(torch.equal(before["state_dict"][k], v) for k, v in resumed["state_dict"].items() if not k.startswith(head))
+    assert not all(torch.equal(after["state_dict"][k], v) for k, v in resumed["state_dict"].items() if k.startswith(head))
+    # Without a model to refit, it says what to give.
+    assert run(["train", "dynamics", *common, "--steps", "7", "--head-only"]) == 2
+    assert "give the model with --init" in capsys.readouterr().err
+
     capsys.readouterr()
     assert run(["eval", str(data), "--model", str(out / "model.pt"), "--json", "--out", str(root / "eval"),
                 "--cache-dir", str(cache)]) == 0

@@ -3,6 +3,7 @@
     hapticworld train autoencoder --config tiny --data DIR [--out DIR] [--steps N] [--resume CKPT]
     hapticworld train dynamics    --config tiny --data DIR [--autoencoder CKPT] [--no-torque-head]
     hapticworld train dynamics    --data DIR --init models/tiny/model.pt     (fine-tune a model)
+    hapticworld train dynamics    --data DIR --init M --head-only [--torque-hidden W]  (refit its torque head)
     hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes held-out|val|all]
     hapticworld baseline --data TRAIN_DIR --eval DIR [--history 8] [--json] [--save FILE]   (commands-only torque)
 
@@ -34,6 +35,7 @@ def cmd_train(args) -> int:
                      autoencoder=args.autoencoder, init=args.init, batch_size=args.batch_size, lr=args.lr,
                      final_lr_fraction=args.final_lr_fraction,
                      torque_head=not args.no_torque_head, head_reads_command=args.head_reads_command,
+                     torque_hidden=args.torque_hidden, head_only=args.head_only,
                      cache_dir=args.cache_dir, device=args.device)
     except (ModelConfigError, DatasetError, TrainingError, ModelFileError) as exc:
         return _error(str(exc))
@@ -91,6 +93,12 @@ def register(sub) -> None:
                        help="dynamics: the torque head also reads the command embedding (issue 14's variant "
                             "(b)); --no-head-reads-command the paper's head (default: the config's, or the "
                             "--init model's)")
+    train.add_argument("--torque-hidden", type=int, metavar="W",
+                       help="dynamics: the torque head's hidden width (a new or --init run; with --init a new "
+                            "head of that width, the rest from the model)")
+    train.add_argument("--head-only", action="store_true",
+                       help="dynamics, with --init: train only the torque head, on the frozen trunk (a readout "
+                            "refit: the trunk's forward pass, no backward through it)")
     train.add_argument("--batch-size", type=int, metavar="B", help="per process (default: the config's)")
     train.add_argument("--lr", type=float, metavar="LR", help="learning rate after warm-up (default: the config's; "
                                                               "also replaces a resumed run's)")

@@ -126,6 +126,9 @@ class TrainConfig:
     log_every: int = 50                        # history points (learning curve)
     val_every: int = 500
     val_batches: int = 4
+    # Train the torque head alone on the frozen trunk (`train dynamics --init M --head-only`):
+    # a readout refit, one forward pass of the trunk a step and no backward through it.
+    head_only: bool = False
 
 
 @dataclass

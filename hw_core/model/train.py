@@ -224,6 +224,9 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
     """Train `stage` of `model` in place up to `steps` optimiser steps; returns the history.
     Writes checkpoints (and model.pt for the dynamics) to `out_dir` on rank 0 (none if None)."""
     objective = make_objective(model, stage).to(ctx.device)
+    if stage == "dynamics" and train_cfg.head_only:
+        objective.requires_grad_(False)
+        model.dynamics.torque_head.requires_grad_(True)
     trainable = [p for p in objective.parameters() if p.requires_grad]
     wrapped = objective
     if ctx.world_size > 1:
@@ -360,7 +363,8 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
                  autoencoder: Path | str | None = None, init: Path | str | None = None,
                  batch_size: int | None = None, lr: float | None = None,
                  final_lr_fraction: float | None = None, torque_head: bool = True,
-                 head_reads_command: bool | None = None, cache_dir: Path | str | None = None,
+                 head_reads_command: bool | None = None, torque_hidden: int | None = None,
+                 head_only: bool = False, cache_dir: Path | str | None = None,
                  device: str | None = None, show_progress: bool = True) -> Path:
     """Everything `hapticworld train` does; returns the checkpoint written."""
     if stage not in STAGES:
@@ -396,6 +400,19 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
             raise TrainingError("--head-reads-command chooses a dynamics run's torque head: give it to a new "
                                 "or --init run (a resumed run keeps its head)")
         cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, torque_reads_action=head_reads_command))
+    new_head = False
+    if torque_hidden is not None and torque_hidden != cfg.dynamics.torque_hidden:
+        # A torque head of another width: new weights for it, the rest as they are (from --init).
+        if stage != "dynamics" or resume_payload is not None or torque_hidden < 1 or not cfg.dynamics.torque_head:
+            raise TrainingError(f"--torque-hidden {torque_hidden}: the width (≥ 1) of a new or --init dynamics "
+                                f"run's torque head (a resumed run keeps its head)")
+        cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, torque_hidden=torque_hidden))
+        new_head = init_payload is not None
+    if head_only:
+        if stage != "dynamics" or init_payload is None or not cfg.dynamics.torque_head:
+            raise TrainingError("--head-only trains the torque head of a trained model on its frozen trunk: "
+                                "give the model with --init (a resumed run keeps its setting)")
+        cfg = dataclasses.replace(cfg, train_dynamics=dataclasses.replace(cfg.train_dynamics, head_only=True))
     ae_payload = ae_path = None
     if stage == "dynamics" and resume_payload is None and init_payload is None:
         ae_path = Path(autoencoder) if autoencoder is not None else out_dir / "autoencoder.pt"
@@ -436,7 +453,16 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
                 f"{resume_payload.get('data_fingerprint', '?')[:12]}, this data {dataset.fingerprint[:12]})")
     elif init_payload is not None:
         # Weights and normalisation of the model; a fresh optimiser, warm-up and step count.
-        model.load_state_dict(init_payload["state_dict"])
+        state = init_payload["state_dict"]
+        if new_head:
+            state = {k: v for k, v in state.items() if not k.startswith("dynamics.torque_head.")}
+        missing, unexpected = model.load_state_dict(state, strict=False)
+        if unexpected or any(not k.startswith("dynamics.torque_head.") or not new_head for k in missing):
+            raise TrainingError(f"--init {init}: its weights do not fit the model it describes "
+                                f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
+        if new_head and ctx.is_main:
+            log(f"a new torque head, {torque_hidden} wide (the model's was "
+                f"{init_payload['config']['dynamics']['torque_hidden']})")
         if ctx.is_main:
             log(f"fine-tuning {init} (step {init_payload.get('step', 0)}, data "
                 f"{init_payload.get('data_fingerprint', '?')[:12]}) on {dataset.fingerprint[:12]}")
