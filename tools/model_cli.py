@@ -67,7 +67,7 @@ def cmd_baseline(args) -> int:
 
     try:
         result = command_baseline(args.data, args.eval, history=args.history, steps=args.steps, hidden=args.hidden,
-                                  episodes=args.episodes, cache_dir=args.cache_dir, show_progress=not args.json,
+                                  episodes=args.episodes, cache_dir=args.cache_dir,  # progress on stderr, --json on stdout
                                   save=args.save, free_motion_dir=args.free_motion, load=args.load)
     except (DatasetError, EvaluationError, ModelFileError) as exc:
         return _error(str(exc))

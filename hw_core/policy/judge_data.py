@@ -31,10 +31,11 @@ import cv2
 import mujoco
 import numpy as np
 
+from hw_core.sim.episodes import JPEG_QUALITY  # the camera's, as everything the sim records
+
 SCENARIOS = ("solve", "pre_erased", "play")
 STEPS = {"solve": 200, "pre_erased": 200, "play": 200}    # 20 s each at 10 Hz
 RENDER_SIZE = 128                                          # what the camera records
-JPEG_QUALITY = 85
 DATA_VERSION = 1                                           # bump when the frames change
 
 
