@@ -145,3 +145,20 @@ def test_an_object_pushed_off_the_table_lands_on_the_floor():
         z = result.object_state["poses"][2]
         assert -0.01 < z < 0.1, z                                    # on the floor, at rest
         assert all(abs(v) < 1000 for v in result.object_state["poses"])
+
+
+def test_an_episode_in_which_nothing_falls_plays_as_it_did_before_the_floor_was_solid(tmp_path):
+    # The last follower state of box_pivot seed 5, episode 0, as recorded for models/tiny4's
+    # training data (data/play/train) before the floor caught objects. With the floor's
+    # collision geom in the world body this episode ended 1.96 rad away (scene.floor_catcher_xml).
+    from hw_core.data.episode_reader import read_episode
+    from hw_core.sim.episodes import episode_name, episode_seed, generate_episode
+
+    recorded_last_q = (-0.43240088875546423, -0.15675709324432568, -0.485712429511118, 2.3730550722287003,
+                       -0.7920320940800832, 0.6513585891797108, -1.16770602143685, -0.00016127746056805134)
+    with SimWorld("box_pivot", image_sizes=(64,)) as world:
+        path = tmp_path / f"{episode_name('box_pivot', 5, 0)}.mcap"
+        generate_episode(world, episode_seed(5, 0), path, play_version=1)
+    states = [m for _, m in read_episode(path).messages("/follower/state")]
+    assert len(states) == 200
+    assert np.max(np.abs(np.subtract(states[-1]["q"], recorded_last_q))) < 1e-9

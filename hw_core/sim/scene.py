@@ -54,9 +54,21 @@ def world_defaults_xml() -> str:
             f'<default class="visual"><geom contype="0" conaffinity="0" group="1"/></default>')
 
 
+def floor_catcher_xml() -> str:
+    """The floor's collision, for the task's objects only (the arm never reaches it): one pushed
+    off the table fell without end, until its pose left the schema's range 14 s later. A body
+    of its own, last in the world and not drawn (the drawn floor is body_and_table_xml's): a
+    collision geom among the world body's own changes the order in which MuJoCo finds the
+    contacts, and box_pivot's and wipe's episodes then drifted (chaotically, up to 2 rad) from
+    the ones recorded before, the data of the shipped models. So placed, it changes nothing
+    until an object reaches it."""
+    return (f'<body name="floor_catcher"><geom name="floor_collision" class="world" type="plane" '
+            f'size="3 3 0.1" group="3" rgba="0 0 0 0" contype="{WORLD_BIT}" conaffinity="{WORLD_BIT}"/></body>')
+
+
 def body_and_table_xml() -> str:
     """The OpenArm body (visual only: the arm's shoulder sits against it), the table, the floor
-    (solid for the objects only)."""
+    as it is drawn (floor_catcher_xml makes it solid)."""
     x0, x1 = TABLE_X
     y0, y1 = TABLE_Y
     top = TABLE_TOP_Z
@@ -65,10 +77,7 @@ def body_and_table_xml() -> str:
         f'size="0.02 0.02 {_fmt([(top - 0.03) / 2])}" rgba="0.45 0.33 0.22 1"/>'
         for x in (x0 + 0.04, x1 - 0.04) for y in (y0 + 0.04, y1 - 0.04))
     return (
-        # The floor stops the task's objects (one pushed off the table fell without end, until
-        # its pose left the schema's range 14 s later); the arm never reaches it. Drawn as before.
-        f'<geom name="floor" class="world" type="plane" size="3 3 0.1" material="floor" group="1" '
-        f'contype="{WORLD_BIT}" conaffinity="{WORLD_BIT}"/>'
+        '<geom name="floor" class="visual" type="plane" size="3 3 0.1" material="floor"/>'
         # The body: a column with the two shoulders at z ~0.7, and a head on top.
         '<geom name="body_column" class="visual" type="box" pos="-0.04 0 0.38" size="0.06 0.028 0.38" '
         'rgba="0.25 0.26 0.28 1"/>'
@@ -109,6 +118,7 @@ def build_scene_xml(task, mount: Mount | str | None = None, joint_friction: bool
     {body_and_table_xml()}
     {robot_body_xml(mount, task.hand_tool_xml(), joint_friction)}
     {task.objects_xml() if with_objects else ''}
+    {floor_catcher_xml()}
   </worldbody>
   <contact>{task.contact_pairs_xml()}</contact>
   <equality>{robot_equality_xml()}</equality>
