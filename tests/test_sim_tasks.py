@@ -10,6 +10,7 @@ import pytest
 from hw_core.sim.follower import SimWorld
 from hw_core.sim.play import Waypoint, operator_for, run_waypoints
 from hw_core.sim.tasks.kettlebell import MASSES_KG
+from hw_core.sim.scene import TABLE_TOP_Z
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -271,3 +272,34 @@ def test_microwave_play_varies_the_gripper_and_opens_the_door(microwave_world):
     assert len(set(np.round(grip, 2))) > 10                  # open, closing, closed, loosened: not two values
     assert 0.1 < np.mean(held) < 0.9 and max(angles) > 30.0
     assert "open_door" in op.history and len(set(op.history)) >= 3
+
+
+# ----------------------------------------------------------------------------- play versions
+def test_the_cli_knows_the_tasks_and_play_versions_the_simulation_has():
+    from hw_core.sim import play
+    from hw_core.sim.tasks import TASK_NAMES
+    from tools import sim_cli
+
+    assert set(sim_cli.TASK_NAMES) == set(TASK_NAMES)
+    assert (sim_cli.PLAY_VERSIONS, sim_cli.PLAY_VERSION) == (play.PLAY_VERSIONS, play.PLAY_VERSION)
+
+
+def test_play_version_2_pushes_beside_the_box_without_touching_it():
+    from hw_core.sim.play import PlayOperator
+
+    with SimWorld("box_pivot", render=False) as world:
+        for seed in (3, 4):
+            world.reset(seed=seed)
+            targets = lambda: world.task.targets(world.model, world.data)  # noqa: E731
+            assert "miss" not in PlayOperator(world.task, world.ik, seed, targets, play_version=1).menu()
+            op = operator_for(world, seed=seed)
+            assert op.play_version == 2 and "miss" in op.menu()
+            for _ in range(3):
+                waypoints = op.play_miss_box()
+                results = run_waypoints(world, op, waypoints)
+                assert not any(r.object_state["contact"] for r in results)
+                # … a push all the same: down at the box's height, along a line 4-10 cm long
+                box_z = targets()["box_centre"][2]
+                low = [w.tip for w in waypoints if abs(w.tip[2] - box_z) < 1e-6]
+                stroke = max(np.linalg.norm(a[:2] - b[:2]) for a in low for b in low)
+                assert 0.04 <= stroke <= 0.15, stroke

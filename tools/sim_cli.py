@@ -29,6 +29,7 @@ from pathlib import Path
 
 USAGE_ERROR = 2
 TASK_NAMES = ("wipe", "box_pivot", "kettlebell", "microwave")  # hw_core.sim.tasks.TASK_NAMES (not imported: fast --help)
+PLAY_VERSIONS, PLAY_VERSION = (1, 2), 2  # hw_core.sim.play's (not imported: fast --help; a test holds them equal)
 
 
 class ProgressBar:
@@ -83,7 +84,7 @@ def play_command(args) -> int:
             index = args.first_index + i
             try:
                 summary = generate_episode(world, episode_seed(args.seed, index), out / f"{name}.mcap",
-                                           duration_s=args.duration, episode=name)
+                                           duration_s=args.duration, episode=name, play_version=args.play_version)
             except SchemaError as exc:
                 # Every recorded value is checked against its message's range: one out of it is
                 # a state the simulation should never reach (an object that fell through the floor).
@@ -182,6 +183,9 @@ def register(subparsers) -> None:
     play.add_argument("--duration", type=float, default=20.0, metavar="SECONDS", help="per episode (default 20)")
     play.add_argument("--first-index", type=int, default=0, metavar="I",
                       help="index of the first episode (to extend a run)")
+    play.add_argument("--play-version", type=int, choices=PLAY_VERSIONS, default=PLAY_VERSION, metavar="V",
+                      help=f"the scripted play's version (default {PLAY_VERSION}; 1: the play of data made "
+                           f"before pushes beside objects were added, as models/tiny4's training data)")
     play.set_defaults(func=play_command)
     replay = sub.add_parser("replay", help="replay episodes' commands in their scene, or without its objects "
                                            "(the free-motion torque)", description=__doc__,

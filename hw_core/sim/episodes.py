@@ -34,7 +34,7 @@ from hw_core.data.arm_scene import ArmScene
 from hw_core.data.episode_writer import EpisodeWriter
 from hw_core.robot.description import MOUNT_NAMES
 from hw_core.sim.follower import CONTROL_HZ, STEP_S, SimWorld, StepResult
-from hw_core.sim.play import PlayOperator
+from hw_core.sim.play import PLAY_VERSION, PlayOperator
 from hw_core.sim.scene import PHYSICS_DT_S
 from hw_core.version import software_version
 from schemas import CompressedImage, Header, JointCommand, JointState
@@ -155,7 +155,7 @@ def record_steps(world: SimWorld, obs: StepResult, next_command: Callable[[int],
 
 def generate_episode(world: SimWorld, seed: int, path: Path | str, *, duration_s: float = DEFAULT_DURATION_S,
                      start_ns: int | None = None, episode: str = "", jpeg_quality: int = JPEG_QUALITY,
-                     operator_seed: int | None = None) -> EpisodeSummary:
+                     operator_seed: int | None = None, play_version: int = PLAY_VERSION) -> EpisodeSummary:
     """Play one episode in `world` from `seed` and write it to `path` (a new file).
 
     start_ns: the synthetic clock's start (default: now, rounded to the ms)."""
@@ -165,9 +165,9 @@ def generate_episode(world: SimWorld, seed: int, path: Path | str, *, duration_s
     start_ns = default_start_ns() if start_ns is None else int(start_ns)
     obs = world.reset(seed)
     operator = PlayOperator(world.task, world.ik, seed if operator_seed is None else operator_seed,
-                            lambda: world.task.targets(world.model, world.data))
+                            lambda: world.task.targets(world.model, world.data), play_version)
     operator.reset(obs.q)
-    settings = sim_settings(world, obs, steps, jpeg_quality)
+    settings = {**sim_settings(world, obs, steps, jpeg_quality), "play_version": play_version}
     metadata = episode_metadata(world, seed, episode or path.stem, start_ns, settings)
     written = record_steps(world, obs, lambda k: operator.next_command(), path, metadata, steps, start_ns,
                            jpeg_quality)

@@ -4,8 +4,8 @@ Like a person playing with the scene, it strings together short motions chosen a
 random pushes in random directions, pivots (full ones, partial ones released halfway, and
 horizontal pushes that leave the friction cone), wipes in different directions, partial wipes
 and wipes that miss the board, presses, door pulls (the handle grasped, the door pulled to a
-random angle, pushed back or let go; grasps that miss the handle), free motion without contact,
-and grasp/release. Each
+random angle, pushed back or let go; grasps that miss the handle), pushes that pass beside the
+box (play version 2), free motion without contact, and grasp/release. Each
 motion yields tool-tip waypoints, one per 10 Hz step; each waypoint becomes joint positions by
 damped-least-squares IK on the project's RobotModel (ik.py), warm-started from the previous
 command, with the task's tool axis held along its direction (ToolUse). Motions that touch
@@ -14,6 +14,14 @@ gap between commanded and measured positions is what makes contact torque visibl
 
 Positions are world-frame [m]; the "tip" is the task tool's contact point (ToolUse.tip_offset,
 tcp frame).
+
+Play versions (an episode records its own in its settings): 1, the play of the first four-task
+model's data; 2 (the default) adds to `box_pivot` pushes that pass beside the box without touching
+it. Without them every push-like command in its play met the box, so the commands alone told a
+contact, and a model had no reason to look (issue 14's presence probe). The other tasks play
+the same in both: `wipe` and `microwave` have their misses already, and `kettlebell`'s three
+kettlebells, 8 cm apart at the edge of the reach, leave no room for a push of the hand (~10 cm
+wide) to pass between them untouched.
 """
 
 from __future__ import annotations
@@ -38,6 +46,9 @@ GRIPPER_OPEN_RAD = -0.9
 IK_ITERATIONS = 20         # per 10 Hz step, warm-started
 DOOR_CLEARANCE_M = 0.12    # free motion in the microwave scene keeps the tip this far in front of the door
 MAX_JOINT_STEP_RAD = 0.25  # largest change of a joint command per 10 Hz step (2.5 rad/s)
+MISS_CLEARANCE_M = (0.08, 0.14)  # how far the tip of a push beside the box passes from its outline
+PLAY_VERSIONS = (1, 2)
+PLAY_VERSION = 2
 
 
 @dataclass
@@ -193,7 +204,10 @@ class PlayOperator:
     """
 
     def __init__(self, task: Task, ik: TcpIK, seed: int,
-                 targets_fn: Callable[[], dict] | None = None):
+                 targets_fn: Callable[[], dict] | None = None, play_version: int = PLAY_VERSION):
+        if play_version not in PLAY_VERSIONS:
+            raise ValueError(f"play version {play_version}: one of {', '.join(map(str, PLAY_VERSIONS))}")
+        self.play_version = play_version
         self.task = task
         self.ik = ik
         self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 104729]))
@@ -255,11 +269,13 @@ class PlayOperator:
             return {**common, "wipe": (0.4, self.play_wipe), "partial_wipe": (0.15, self.play_partial_wipe),
                     "miss": (0.15, self.play_miss), "press": (0.08, self.play_press),
                     "regrip": (0.07, self.play_regrip)}
+        misses = self.play_version >= 2
         if self.task.name == "box_pivot":
             return {**common, "pivot": (0.25, lambda: self.play_pivot(full=True)),
                     "partial_pivot": (0.2, lambda: self.play_pivot(full=False)),
                     "slip_push": (0.15, self.play_slip_push), "push": (0.15, self.play_push_box),
-                    "grasp_release": (0.1, self.play_grasp_box)}
+                    "grasp_release": (0.1, self.play_grasp_box),
+                    **({"miss": (0.15, self.play_miss_box)} if misses else {})}
         if self.task.name == "kettlebell":
             return {**common, "push": (0.6, self.play_push_kettlebell),
                     "grasp_release": (0.25, self.play_grasp_kettlebell)}
@@ -347,6 +363,14 @@ class PlayOperator:
         t = self.targets_fn()
         centre = t["box_centre"]
         return self._random_push(centre, float(np.max(t["box_half"][:2])), height=float(centre[2]))
+
+    def play_miss_box(self) -> list[Waypoint]:
+        """A push like `play_push_box`'s, passing beside the box."""
+        t = self.targets_fn()
+        centre = t["box_centre"]
+        outline = float(np.linalg.norm(t["box_half"][:2]))   # the box's footprint, whatever its yaw
+        return self._push_beside([(centre[:2], outline)], height=float(centre[2]),
+                                 top=float(centre[2] + t["box_half"][2]))
 
     def play_grasp_box(self) -> list[Waypoint]:
         t = self.targets_fn()
@@ -456,6 +480,32 @@ class PlayOperator:
         else:
             yield from self.motions.hold(here, 3)
 
+    def _push_beside(self, objects, height: float, top: float) -> list[Waypoint]:
+        """A push at `height` along a line past one of `objects` [(centre xy, outline radius)],
+        the whole stroke clear of every object's outline by MISS_CLEARANCE_M[0] at least (the hand
+        around the tip is ~10 cm wide) and inside the free-motion reach, come to and left from
+        10 cm above `top`, the objects' highest point; free motion when no such line is found."""
+        for _ in range(30):
+            centre, radius = objects[int(self.rng.integers(len(objects)))]
+            angle = self.rng.uniform(-np.pi, np.pi)
+            radial = np.array([np.cos(angle), np.sin(angle)])
+            spot = np.asarray(centre, float) + radial * (radius + self.rng.uniform(*MISS_CLEARANCE_M))
+            d = np.array([-radial[1], radial[0]]) * self.rng.choice([-1.0, 1.0])   # tangent: past it
+            push_m = float(self.rng.uniform(0.04, 0.10))
+            contact = spot - d * push_m / 2
+            stroke = [contact - d * 0.04 + f * d * (push_m + 0.04) for f in np.linspace(0.0, 1.0, 12)]
+            clear = all(np.linalg.norm(p - np.asarray(c, float)) >= r + MISS_CLEARANCE_M[0]
+                        for p in stroke for c, r in objects)
+            reachable = all(REACH_X[0] <= p[0] <= REACH_X[1] and REACH_Y[0] <= p[1] <= REACH_Y[1] for p in stroke)
+            if clear and reachable:
+                over = max(top + 0.10, float(self.tip[2]))
+                behind = np.array([*stroke[0], over])
+                out = self.motions.path(self.tip, [[self.tip[0], self.tip[1], over], behind], 0.2)
+                return out + self.motions.push(out[-1].tip, [*contact, height], [*d, 0.0], push_m,
+                                               speed=float(self.rng.uniform(0.05, 0.15)),
+                                               lift_m=over - height)
+        return self.play_free_motion()
+
     def _random_push(self, centre, radius: float, height: float) -> list[Waypoint]:
         """A push through an object of this radius from a random side."""
         angle = self.rng.uniform(-np.pi, np.pi)
@@ -465,9 +515,10 @@ class PlayOperator:
                                  speed=float(self.rng.uniform(0.05, 0.15)))
 
 
-def operator_for(world, seed: int) -> PlayOperator:
+def operator_for(world, seed: int, play_version: int = PLAY_VERSION) -> PlayOperator:
     """A PlayOperator for a SimWorld, reading the world's current targets, reset to its pose."""
-    op = PlayOperator(world.task, world.ik, seed, lambda: world.task.targets(world.model, world.data))
+    op = PlayOperator(world.task, world.ik, seed, lambda: world.task.targets(world.model, world.data),
+                      play_version)
     op.reset(world.joint_state()[0])
     return op
 
