@@ -41,7 +41,7 @@ def main(argv=None) -> int:
         # arm would otherwise be driven to q = 0 and thrash while the leader comes up).
         start = getattr(predictor, "start_q", None)
         action = np.array(start, dtype=float) if start is not None else np.zeros(N_JOINTS)
-        action_stamp_ns = 0
+        action_stamp_ns = reset_stamp_ns = 0
         guard = OutputGuard(predictor.name)
         late_ticks = LateTicks()
         rt.log.info("predictor %s (%s) ready", predictor.name, predictor.model_id)
@@ -50,6 +50,7 @@ def main(argv=None) -> int:
             for event in events.drain():
                 if event.kind in ("reset", "start"):
                     predictor.reset()
+                    reset_stamp_ns = event.header.stamp_ns
             newest = leader.latest() or policy.latest()
             if newest is not None:
                 action, action_stamp_ns = np.asarray(newest.q), newest.header.stamp_ns
@@ -69,7 +70,7 @@ def main(argv=None) -> int:
                         step=tick.step, frame_format=out.frame_format, width=out.width,
                         height=out.height, frame=out.frame, tau_hat=out.tau, action=used,
                         action_stamp_ns=action_stamp_ns, latency_ms=(mono_s() - t0) * 1000.0,
-                        predictor=predictor.name, model_id=predictor.model_id)
+                        predictor=predictor.name, model_id=predictor.model_id, reset_stamp_ns=reset_stamp_ns)
             except Exception as exc:  # noqa: BLE001 - whatever a predictor does, the process stays up
                 refused = guard.bad(f"step raised {type(exc).__name__}: {exc}")
             if refused:

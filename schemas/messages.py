@@ -86,7 +86,7 @@ class Tick(Message):
     period_ns: Annotated[int, Int(1, 10**10)]
 
 
-@message("hw.Prediction", 1)
+@message("hw.Prediction", 2)
 class Prediction(Message):
     """One world-model step: the next frame and the 8 joint torques, from one forward pass."""
 
@@ -101,6 +101,10 @@ class Prediction(Message):
     latency_ms: Annotated[float, Float(0.0, 1e6)]
     predictor: Annotated[str, NAME]
     model_id: Annotated[str, Str(128)]
+    # Header stamp of the EpisodeEvent (start / reset) that last reset the predictor (0: none
+    # since it was made): a prediction made before the latest reset of the episode it is logged
+    # in is stale, in flight from before (hw_core.data.demos drops it).
+    reset_stamp_ns: Annotated[int, Int(0, MAX_U63)] = 0
 
 
 @message("hw.SystemStatus", 2)

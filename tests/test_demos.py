@@ -97,6 +97,32 @@ def write_synthetic_episode(path):
     return pattern
 
 
+def test_predictions_made_before_the_episode_reset_the_predictor_are_left_out(tmp_path):
+    """A prediction in flight when the logger opened the episode (made before inference took
+    the start) belongs to what came before; so does one made before a reset inside it."""
+    start_ns, reset_ns = T0 - 10 * MS, T0 + 250 * MS
+    earlier_ns = T0 - 5000 * MS                      # the previous episode's start
+    stamps = {0: earlier_ns, 1: start_ns, 2: start_ns, 3: start_ns, 4: 0, 5: start_ns, 6: reset_ns}
+    records = [(start_ns, "/episode/event", event("start", start_ns))]
+    for k, reset_stamp in stamps.items():
+        t = T0 + k * 100 * MS
+        if k == 3:
+            records.append((reset_ns, "/episode/event", event("reset", reset_ns)))
+        records.append((t, "/world/prediction", Prediction(
+            step=k, frame_format="jpeg", width=8, height=8, frame=encode_jpeg(np.zeros((8, 8, 3), np.uint8), 8, 8, 90),
+            tau_hat=[0.0] * 8, action=[0.0] * 8, latency_ms=1.0, predictor="replay", model_id="test",
+            reset_stamp_ns=reset_stamp, header=Header(source="inference", stamp_ns=t))))
+    path = tmp_path / "stale.mcap"
+    with EpisodeWriter(path, {"task": "synthetic", "episode": "stale"}) as writer:
+        for t, topic, msg in records:
+            for record in log_records(topic, msg):
+                writer.write(record, log_time_ns=t, publish_time_ns=msg.header.stamp_ns)
+    d = read_demonstration(path)
+    # 0: the previous episode's; 3 and 5: made before the reset at 250 ms. 4: a predictor made
+    # after the events it could have taken (0) is fresh.
+    assert d.step.tolist() == [1, 2, 4, 6]
+
+
 def test_a_recorded_episode_becomes_one_row_per_world_step(tmp_path):
     pattern = write_synthetic_episode(tmp_path / "synthetic.mcap")
     d = read_demonstration(tmp_path / "synthetic.mcap")

@@ -172,8 +172,21 @@ def _frames_by_stamp(ep: Episode) -> dict[int, str]:
 
 
 def _predictions(ep: Episode, frames: dict[int, str]) -> list[tuple[int, dict]]:
-    # A prediction whose frame record is missing (the tail of a crashed file) is left out.
-    return [(t, p) for t, p in _messages(ep, PREDICTION_TOPIC) if p["header"]["stamp_ns"] in frames]
+    # Left out: a prediction whose frame record is missing (the tail of a crashed file), and one
+    # made before the predictor took the episode's latest start or reset (in flight when the
+    # logger opened the file: it belongs to what came before). A predictor that has taken no
+    # event yet (0) was made after any it missed, so it is fresh; logs from before predictions
+    # said when their predictor was reset keep every prediction.
+    resets = [(t, body["header"]["stamp_ns"]) for t, body in _messages(ep, EVENT_TOPIC)
+              if body["kind"] in ("start", "reset")]
+    reset_times = [t for t, _ in resets]
+
+    def stale(t: int, p: dict) -> bool:
+        i = _as_of(reset_times, t)
+        return i >= 0 and 0 < p.get("reset_stamp_ns", 0) < resets[i][1]
+
+    return [(t, p) for t, p in _messages(ep, PREDICTION_TOPIC)
+            if p["header"]["stamp_ns"] in frames and not stale(t, p)]
 
 
 def _decode_rgb(data: bytes, where: str) -> np.ndarray:
