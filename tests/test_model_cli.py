@@ -86,6 +86,14 @@ def test_train_both_stages_resume_and_eval(workspace, capsys):
     assert resumed["step"] == 3
     assert all(torch.equal(before["state_dict"][k], v) for k, v in resumed["state_dict"].items() if not k.startswith(head))
     assert not all(torch.equal(after["state_dict"][k], v) for k, v in resumed["state_dict"].items() if k.startswith(head))
+    # A head that reads the command features too: a new head, wider by them, the trunk as it was.
+    with_commands = root / "refit_commands"
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(with_commands), "--cache-dir", str(cache),
+                "--init", str(out / "model.pt"), "--steps", "1", "--head-only", "--head-reads-command-features"]) == 0
+    refit_cfg = read_checkpoint(with_commands / "model.pt")
+    assert refit_cfg["config"]["dynamics"]["torque_reads_command_features"]
+    first = refit_cfg["state_dict"][head + "mlp.0.weight"]
+    assert first.shape[1] == before["state_dict"][head + "mlp.0.weight"].shape[1] + 8 * before["config"]["dynamics"]["action_history"]
     # Without a model to refit, it says what to give.
     assert run(["train", "dynamics", *common, "--steps", "7", "--head-only"]) == 2
     assert "give the model with --init" in capsys.readouterr().err

@@ -99,13 +99,19 @@ def test_dynamics_is_causal_in_time():
     assert not torch.allclose(v1[:, -1], v2[:, -1])
 
 
-def test_kept_context_features_give_the_whole_windows_numbers():
+@pytest.mark.parametrize("reads_command_features", [False, True])
+def test_kept_context_features_give_the_whole_windows_numbers(reads_command_features):
     """tiny's rollout keeps each context frame's per-frame features instead of recomputing
     the window: over a rollout longer than the window (frames enter and leave) it predicts
-    the same latents and torques as running the whole window every step."""
+    the same latents and torques as running the whole window every step (with the head that
+    reads the command features too: the compiled readout gets the same ones)."""
+    import dataclasses
+
     from hw_core.model.rollout import WorldModelRunner
 
     cfg = tiny()
+    cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(
+        cfg.dynamics, torque_reads_command_features=reads_command_features))
     torch.manual_seed(1)
     model = fill_zero_branches(WorldModel(cfg)).eval()
     assert model.dynamics.context_cacheable
@@ -123,14 +129,15 @@ def test_kept_context_features_give_the_whole_windows_numbers():
         assert abs(tau_cached - tau_whole).max() < 1e-4
 
 
-@pytest.mark.parametrize("reads_action", [True, False])
-def test_compiled_torque_readout_is_the_torque_head_in_newton_metres(reads_action):
+@pytest.mark.parametrize("reads_action, command_dim", [(True, 0), (False, 0), (True, 16), (False, 16)])
+def test_compiled_torque_readout_is_the_torque_head_in_newton_metres(reads_action, command_dim):
     """The readout a step runs is the torch head's function, de-normalised: the same N·m for
-    any weights (LayerNorm gain and bias included) and for features far from zero mean."""
+    any weights (LayerNorm gain and bias included) and for features far from zero mean, with
+    and without the command features as an input."""
     from hw_core.model.torque_head import TorqueHead, TorqueReadout
 
     torch.manual_seed(3)
-    head = TorqueHead(feature_channels=24, emb_dim=40, hidden=16).eval()
+    head = TorqueHead(feature_channels=24, emb_dim=40, hidden=16, command_dim=command_dim).eval()
     with torch.no_grad():
         for p in head.parameters():
             p.normal_(0.0, 0.5)
@@ -139,15 +146,17 @@ def test_compiled_torque_readout_is_the_torque_head_in_newton_metres(reads_actio
     for offset in (0.0, 30.0):
         features = torch.randn(1, 24, 6, 6) * 2 + offset
         noise_emb, action_emb = torch.randn(1, 40), torch.randn(1, 40)
+        commands = torch.randn(command_dim) * 3 if command_dim else None
         embedding = noise_emb + action_emb if reads_action else noise_emb
         with torch.inference_mode():
-            expected = head(features, embedding)[0].double() * tau_std.double() + tau_mean.double()
-            got = readout(features, noise_emb, action_emb)
+            expected = (head(features, embedding, None if commands is None else commands[None])[0].double()
+                        * tau_std.double() + tau_mean.double())
+            got = readout(features, noise_emb, action_emb, commands)
         assert got.shape == (8,) and got.dtype == np.float64
         np.testing.assert_allclose(got, expected.numpy(), rtol=1e-4, atol=1e-4)
     # Its fast-math flags keep NaN meaning NaN: broken features give a torque the haptics refuse.
     features[0, 3, 2, 2] = float("nan")
-    assert np.isnan(readout(features, noise_emb, action_emb)).all()
+    assert np.isnan(readout(features, noise_emb, action_emb, commands)).all()
 
 
 def test_command_features_are_the_command_and_its_recent_rates():

@@ -35,6 +35,7 @@ def cmd_train(args) -> int:
                      autoencoder=args.autoencoder, init=args.init, batch_size=args.batch_size, lr=args.lr,
                      final_lr_fraction=args.final_lr_fraction,
                      torque_head=not args.no_torque_head, head_reads_command=args.head_reads_command,
+                     head_reads_command_features=args.head_reads_command_features,
                      torque_hidden=args.torque_hidden, head_only=args.head_only,
                      cache_dir=args.cache_dir, device=args.device)
     except (ModelConfigError, DatasetError, TrainingError, ModelFileError) as exc:
@@ -93,6 +94,9 @@ def register(sub) -> None:
                        help="dynamics: the torque head also reads the command embedding (issue 14's variant "
                             "(b)); --no-head-reads-command the paper's head (default: the config's, or the "
                             "--init model's)")
+    train.add_argument("--head-reads-command-features", action=argparse.BooleanOptionalAction, default=None,
+                       help="dynamics: the torque head also reads the command features themselves (what the "
+                            "commands-only baseline reads); a new or --init run (with --init, a new head)")
     train.add_argument("--torque-hidden", type=int, metavar="W",
                        help="dynamics: the torque head's hidden width (a new or --init run; with --init a new "
                             "head of that width, the rest from the model)")

@@ -100,6 +100,11 @@ class DynamicsConfig:
     # layers see them): a direct path from the command to the torque, which has to earn its
     # place against the paper's head (docs/world_model.md; the first `wipe` model used it).
     torque_reads_action: bool = False
+    # True: the head also reads the frame's command features themselves (the normalised command
+    # and its rates, N_JOINTS·action_history numbers: what the commands-only baseline reads),
+    # beside the pooled features. With them the head can do whatever the commands alone can,
+    # and what the trunk adds is what it sees (the probes and the trunk ablation tell).
+    torque_reads_command_features: bool = False
     context_noise_level: int = 15              # label of context frames at inference
     train_context_noise_max: int = 100         # training: context noised at t = s ∈ [1, this)
     train_steps: int = 1                       # step grid it is trained on (1: T-1 → 0 only)

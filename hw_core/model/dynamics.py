@@ -97,7 +97,9 @@ class DynamicsModel(nn.Module):
             c = widths[level]
         self.out_norm = norm(widths[0])
         self.out = zero_init(FrameConv(widths[0], cfg.latent_channels))
-        self.torque_head = TorqueHead(widths[-1], cfg.emb_dim, cfg.torque_hidden) if cfg.torque_head else None
+        command_dim = N_JOINTS * cfg.action_history if cfg.torque_reads_command_features else 0
+        self.torque_head = (TorqueHead(widths[-1], cfg.emb_dim, cfg.torque_hidden, command_dim=command_dim)
+                            if cfg.torque_head else None)
         # Evaluation's trunk ablation: called with the mid-stack features the torque head is about
         # to read, (N, C, H, W); what it returns is read instead. None (always, but in `eval
         # --trunk-mean-from`): the features as they are.
@@ -135,7 +137,8 @@ class DynamicsModel(nn.Module):
         tau = None
         if self.torque_head is not None:
             read = h if self.torque_features_hook is None else self.torque_features_hook(h)
-            tau = self.torque_head(read, self.head_embedding(noise_emb, action_emb)).reshape(b, frames, -1)  # (B, T, 8)
+            commands = actions.reshape(b * frames, -1) if self.cfg.torque_reads_command_features else None
+            tau = self.torque_head(read, self.head_embedding(noise_emb, action_emb), commands).reshape(b, frames, -1)  # (B, T, 8)
         if not self.cfg.up_temporal_attention:
             # Nothing after this mixes frames, and only the newest frame's v̂ is used.
             h, noise_emb, action_emb = (newest_frame(z, b, frames) for z in (h, noise_emb, action_emb))

@@ -259,6 +259,7 @@ def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, epis
         "bf16": bf16,
         "torque_head": has_torque,
         "torque_head_reads_command": bool(cfg.dynamics.torque_reads_action) if has_torque else None,
+        "torque_head_reads_command_features": bool(cfg.dynamics.torque_reads_command_features) if has_torque else None,
         "data_matches_training": model.data_fingerprint == dataset.fingerprint,
         "episodes": len(names),
         "episode_split": episodes,

@@ -188,7 +188,7 @@ class WorldModelRunner:
             last = i == len(self._levels) - 2
             if last and dynamics.torque_head is not None:   # (a benchmark switches it off)
                 hook = dynamics.torque_features_hook
-                tau = self._torque_readout(h if hook is None else hook(h), noise_emb, action_emb)  # (8,) N·m
+                tau = self._torque_readout(h if hook is None else hook(h), noise_emb, action_emb, action)  # (8,) N·m
         return x, tau
 
     @torch.inference_mode()

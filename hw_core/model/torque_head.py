@@ -2,8 +2,10 @@
 
 For every frame of the window: average-pool the middle block's features over the latent's
 locations, append that frame's embedding — its noise levels (so the head knows whether it
-looks at a clean-ish context frame or at the frame being generated), plus, by default, its
-command (`torque_reads_action`) — and map them through a small MLP to 8 normalised torques.
+looks at a clean-ish context frame or at the frame being generated), plus, as an option, its
+command (`torque_reads_action`) — and, as another option, the frame's command features
+themselves (`torque_reads_command_features`), and map them through a small MLP to 8
+normalised torques.
 It is a readout: a few hundred K parameters on a ~34 M model, one pooled vector per frame,
 so it adds almost nothing to a step.
 """
@@ -21,20 +23,24 @@ from hw_core.model.config import N_JOINTS
 
 
 class TorqueHead(nn.Module):
-    def __init__(self, feature_channels: int, emb_dim: int, hidden: int, n_out: int = N_JOINTS):
+    def __init__(self, feature_channels: int, emb_dim: int, hidden: int, n_out: int = N_JOINTS,
+                 command_dim: int = 0):
         super().__init__()
         # The mid-stack features' scale drifts while the trunk trains: normalise what is read.
         self.feature_norm = nn.LayerNorm(feature_channels)
-        self.mlp = mlp([feature_channels + emb_dim, hidden, hidden, n_out])
+        self.command_dim = command_dim
+        self.mlp = mlp([feature_channels + emb_dim + command_dim, hidden, hidden, n_out])
         # The MLP's layers, collected once and applied as functions: at batch 1 the module
         # calls and the walk over the Sequential would cost as much as the layers' arithmetic.
         self._linears = tuple(m for m in self.mlp if isinstance(m, nn.Linear))
 
-    def forward(self, features: torch.Tensor, noise_emb: torch.Tensor) -> torch.Tensor:
-        # features (N, C, H, W) mid-stack, N = B·T frames; noise_emb (N, E) the frame's embedding → (N, 8)
+    def forward(self, features: torch.Tensor, noise_emb: torch.Tensor,
+                commands: torch.Tensor | None = None) -> torch.Tensor:
+        # features (N, C, H, W) mid-stack, N = B·T frames; noise_emb (N, E) the frame's embedding;
+        # commands (N, A) its command features (a head with command_dim A) → (N, 8)
         norm = self.feature_norm
         pooled = F.layer_norm(features.mean(dim=(2, 3)), norm.normalized_shape, norm.weight, norm.bias, norm.eps)
-        x = torch.cat([pooled, noise_emb], dim=1)                           # (N, C + E)
+        x = torch.cat([pooled, noise_emb] + ([commands] if self.command_dim else []), dim=1)  # (N, C + E [+ A])
         *hidden_layers, out = self._linears
         for layer in hidden_layers:
             x = F.silu(F.linear(x, layer.weight, layer.bias))
@@ -67,6 +73,7 @@ class TorqueReadout:
         channels = norm.normalized_shape[0]
         first, *hidden, last = head._linears
         w, b = array(first.weight), array(first.bias)
+        w, w_command = w[:, :w.shape[1] - head.command_dim], w[:, w.shape[1] - head.command_dim:]
         gain = w[:, :channels] * array(norm.weight)
         std, mean = array(tau_std), array(tau_mean)
         width = w.shape[0]
@@ -78,19 +85,29 @@ class TorqueReadout:
             weights(np.reshape([array(layer.bias) for layer in hidden], (-1, width))),
             weights(array(last.weight) * std[:, None]),                            # (8, hidden)
             weights(array(last.bias) * std + mean),                                # (8,)
+            weights(w_command),                                                    # (hidden, A), A ≥ 0
         )
         self._channels, self._eps, self._reads_action = channels, float(norm.eps), reads_action
+        self._command_dim = head.command_dim
         self(torch.zeros(1, channels, 1, 1), torch.zeros(1, w.shape[1] - channels),
-             torch.zeros(1, w.shape[1] - channels))                                # compile now
+             torch.zeros(1, w.shape[1] - channels), torch.zeros(self._command_dim))  # compile now
 
-    def __call__(self, features: torch.Tensor, noise_emb: torch.Tensor, action_emb: torch.Tensor) -> np.ndarray:
-        """features (1, C, H, W) mid-stack; noise_emb, action_emb (1, E) → torque (8,) N·m."""
+    def __call__(self, features: torch.Tensor, noise_emb: torch.Tensor, action_emb: torch.Tensor,
+                 commands: torch.Tensor | None = None) -> np.ndarray:
+        """features (1, C, H, W) mid-stack; noise_emb, action_emb (1, E); commands (A,) the
+        frame's command features (a head that reads them) → torque (8,) N·m."""
+        if commands is None or not self._command_dim:
+            commands = torch.zeros(0)
         if features.device.type != "cpu":            # pool where the features are; move C numbers
             features, noise_emb, action_emb = features.mean((2, 3)).cpu(), noise_emb.cpu(), action_emb.cpu()
+            commands = commands.cpu()
         if features.dtype != torch.float32:          # bf16 autocast: the readout is float32
             features, noise_emb, action_emb = features.float(), noise_emb.float(), action_emb.float()
+        commands = commands.float().reshape(-1)
+        if commands.shape[0] != self._command_dim:
+            raise ValueError(f"the head reads {self._command_dim} command features, got {commands.shape[0]}")
         return _readout(features.numpy().reshape(self._channels, -1), noise_emb.numpy()[0],
-                        action_emb.numpy()[0], self._reads_action, *self._weights, self._eps)
+                        action_emb.numpy()[0], self._reads_action, *self._weights, self._eps, commands.numpy())
 
 
 # reassociation (vectorised sums) and contraction (fused multiply-add), but NaN and ∞ keep
@@ -100,7 +117,7 @@ _FAST_MATH = {"reassoc", "contract", "nsz", "arcp"}
 
 @numba.njit(cache=True, nogil=True, fastmath=_FAST_MATH)
 def _readout(features, noise_emb, action_emb, reads_action, first_pooled, first_embedding,
-             first_bias, hidden_weight, hidden_bias, last_weight, last_bias, eps):
+             first_bias, hidden_weight, hidden_bias, last_weight, last_bias, first_command, eps, commands):
     # features (C, N) a frame's mid-stack features over its N locations; embeddings (E,)
     channels, locations = features.shape
     width, emb_dim = first_embedding.shape
@@ -125,6 +142,8 @@ def _readout(features, noise_emb, action_emb, reads_action, first_pooled, first_
             from_pooled += first_pooled[j, c] * pooled[c]
         for e in range(emb_dim):
             from_embedding += first_embedding[j, e] * embedding[e]
+        for a in range(commands.shape[0]):
+            from_embedding += first_command[j, a] * commands[a]
         v = from_pooled * inverse_std + from_embedding + first_bias[j]
         x[j] = v / (1.0 + np.exp(-v))                                    # SiLU
     y = np.empty(width)

@@ -363,7 +363,8 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
                  autoencoder: Path | str | None = None, init: Path | str | None = None,
                  batch_size: int | None = None, lr: float | None = None,
                  final_lr_fraction: float | None = None, torque_head: bool = True,
-                 head_reads_command: bool | None = None, torque_hidden: int | None = None,
+                 head_reads_command: bool | None = None, head_reads_command_features: bool | None = None,
+                 torque_hidden: int | None = None,
                  head_only: bool = False, cache_dir: Path | str | None = None,
                  device: str | None = None, show_progress: bool = True) -> Path:
     """Everything `hapticworld train` does; returns the checkpoint written."""
@@ -407,6 +408,15 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
             raise TrainingError(f"--torque-hidden {torque_hidden}: the width (≥ 1) of a new or --init dynamics "
                                 f"run's torque head (a resumed run keeps its head)")
         cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, torque_hidden=torque_hidden))
+        new_head = init_payload is not None
+    if (head_reads_command_features is not None
+            and head_reads_command_features != cfg.dynamics.torque_reads_command_features):
+        # The head's input changes width: new weights for it, the rest as they are (from --init).
+        if stage != "dynamics" or resume_payload is not None or not cfg.dynamics.torque_head:
+            raise TrainingError("--head-reads-command-features chooses a new or --init dynamics run's torque "
+                                "head (a resumed run keeps its head)")
+        cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(
+            cfg.dynamics, torque_reads_command_features=head_reads_command_features))
         new_head = init_payload is not None
     if head_only:
         if stage != "dynamics" or init_payload is None or not cfg.dynamics.torque_head:
@@ -461,8 +471,11 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
             raise TrainingError(f"--init {init}: its weights do not fit the model it describes "
                                 f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
         if new_head and ctx.is_main:
-            log(f"a new torque head, {torque_hidden} wide (the model's was "
-                f"{init_payload['config']['dynamics']['torque_hidden']})")
+            was = init_payload["config"]["dynamics"]
+            log(f"a new torque head, {cfg.dynamics.torque_hidden} wide"
+                f"{', reading the command features' if cfg.dynamics.torque_reads_command_features else ''} "
+                f"(the model's: {was['torque_hidden']} wide"
+                f"{', reading the command features' if was.get('torque_reads_command_features') else ''})")
         if ctx.is_main:
             log(f"fine-tuning {init} (step {init_payload.get('step', 0)}, data "
                 f"{init_payload.get('data_fingerprint', '?')[:12]}) on {dataset.fingerprint[:12]}")
