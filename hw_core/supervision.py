@@ -96,8 +96,12 @@ class Supervision:
         self._tick_time[step] = now
 
     def prediction_arrived(self, step: int, now: float) -> None:
-        if step in self._missed_tick_time:  # after its deadline: say how late (the reason shows it)
-            self.late_ms, self.late_step = (now - self._missed_tick_time.pop(step)) * 1000.0, step
+        if step in self._missed_tick_time:  # after its deadline was settled: how late it came
+            late_ms = (now - self._missed_tick_time.pop(step)) * 1000.0
+            self.latencies_ms.append(late_ms)   # the percentiles show the bad case too
+            del self.latencies_ms[:-200]
+            if step >= self.miss_streak_from:   # (a straggler of an earlier run of misses is not news)
+                self.late_ms, self.late_step = late_ms, step
             return
         if step in self._pending and step not in self._arrived:
             self._arrived[step] = now
@@ -201,6 +205,9 @@ class Supervision:
             if now - self.degraded_since >= self.safety.safe_after_degraded_s:
                 return "SAFE", (f"deadline misses for {now - self.degraded_since:.1f} s "
                                 f"({self.consecutive_misses} in a row; {self.miss_account()})")
+            if not self.consecutive_misses:
+                return "DEGRADED", (f"recovering: {self.ok_streak} of {self.safety.recover_after_ok} "
+                                    f"on-time predictions in a row")
             return "DEGRADED", f"{self.consecutive_misses} deadline misses in a row; {self.miss_account()}"
         if self.consecutive_misses:
             return "RUN", "holding the last target (one missed deadline)"

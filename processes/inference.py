@@ -41,7 +41,9 @@ def main(argv=None) -> int:
         # arm would otherwise be driven to q = 0 and thrash while the leader comes up).
         start = getattr(predictor, "start_q", None)
         action = np.array(start, dtype=float) if start is not None else np.zeros(N_JOINTS)
-        action_stamp_ns = reset_stamp_ns = 0
+        # A new predictor is as good as one reset now: a start it missed came before it was
+        # made, and one it takes later replaces this (demos tell stale predictions by it).
+        action_stamp_ns, reset_stamp_ns = 0, stamp_ns()
         guard = OutputGuard(predictor.name)
         late_ticks = LateTicks()
         rt.log.info("predictor %s (%s) ready", predictor.name, predictor.model_id)

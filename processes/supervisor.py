@@ -116,9 +116,12 @@ def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
                 next_tick += cfg.period_s
                 if next_tick < now:  # we fell behind (machine stalled): do not burst
                     next_tick = now + cfg.period_s
+            # Settled as of before the drain: a prediction that comes in between is judged on
+            # the next pass, with its own arrival time, not counted a miss now.
+            settle_at = mono_s()
             while arrivals:
                 sup.prediction_arrived(*arrivals.popleft())
-            sup.check_deadlines(mono_s())
+            sup.check_deadlines(settle_at)
             for _, hb in heartbeats.drain():
                 if isinstance(hb, Heartbeat):
                     sup.heartbeat(hb.process, hb.state, hb.message, now)

@@ -101,9 +101,9 @@ class Prediction(Message):
     latency_ms: Annotated[float, Float(0.0, 1e6)]
     predictor: Annotated[str, NAME]
     model_id: Annotated[str, Str(128)]
-    # Header stamp of the EpisodeEvent (start / reset) that last reset the predictor (0: none
-    # since it was made): a prediction made before the latest reset of the episode it is logged
-    # in is stale, in flight from before (hw_core.data.demos drops it).
+    # Header stamp of the EpisodeEvent (start / reset) that last reset the predictor, or when
+    # the predictor was made if none has since (0: unknown): a prediction made before the latest
+    # reset of the episode it is logged in is stale, in flight from before (demos drop it).
     reset_stamp_ns: Annotated[int, Int(0, MAX_U63)] = 0
 
 

@@ -102,7 +102,8 @@ def test_predictions_made_before_the_episode_reset_the_predictor_are_left_out(tm
     the start) belongs to what came before; so does one made before a reset inside it."""
     start_ns, reset_ns = T0 - 10 * MS, T0 + 250 * MS
     earlier_ns = T0 - 5000 * MS                      # the previous episode's start
-    stamps = {0: earlier_ns, 1: start_ns, 2: start_ns, 3: start_ns, 4: 0, 5: start_ns, 6: reset_ns}
+    made_ns = T0 - 800 * MS                          # a predictor made before the start, not reset yet
+    stamps = {0: earlier_ns, 1: start_ns, 2: start_ns, 3: start_ns, 4: 0, 5: start_ns, 6: reset_ns, 7: made_ns}
     records = [(start_ns, "/episode/event", event("start", start_ns))]
     for k, reset_stamp in stamps.items():
         t = T0 + k * 100 * MS
@@ -118,8 +119,8 @@ def test_predictions_made_before_the_episode_reset_the_predictor_are_left_out(tm
             for record in log_records(topic, msg):
                 writer.write(record, log_time_ns=t, publish_time_ns=msg.header.stamp_ns)
     d = read_demonstration(path)
-    # 0: the previous episode's; 3 and 5: made before the reset at 250 ms. 4: a predictor made
-    # after the events it could have taken (0) is fresh.
+    # 0: the previous episode's; 3 and 5: made before the reset at 250 ms; 7: by a predictor made
+    # before the start that has not taken it. 4: unknown (0, as an older log) is kept.
     assert d.step.tolist() == [1, 2, 4, 6]
 
 

@@ -94,6 +94,13 @@ def test_train_both_stages_resume_and_eval(workspace, capsys):
     assert refit_cfg["config"]["dynamics"]["torque_reads_command_features"]
     first = refit_cfg["state_dict"][head + "mlp.0.weight"]
     assert first.shape[1] == before["state_dict"][head + "mlp.0.weight"].shape[1] + 8 * before["config"]["dynamics"]["action_history"]
+    # A model made by a refit fine-tunes whole again unless told otherwise.
+    whole = root / "whole_again"
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(whole), "--cache-dir", str(cache),
+                "--init", str(refit / "model.pt"), "--steps", "1"]) == 0
+    again = read_checkpoint(whole / "model.pt")
+    assert not again["config"]["train_dynamics"]["head_only"]
+    assert not all(torch.equal(resumed["state_dict"][k], v) for k, v in again["state_dict"].items() if not k.startswith(head))
     # Without a model to refit, it says what to give.
     assert run(["train", "dynamics", *common, "--steps", "7", "--head-only"]) == 2
     assert "give the model with --init" in capsys.readouterr().err

@@ -15,7 +15,7 @@ from hw_core.data.recover import recover
 from hw_core.transport import Transport, TransportConfig
 from hw_core.topics import FIXED_TOPICS, Topic, QoS
 from tests.helpers import free_port, wait_for, write_replay_episode
-from tests.rig import REPO, StatusWatch, child_pid, start_rig, stop
+from tests.rig import REPO, StatusWatch, child_pid, start_rig, stop, stop_and_report
 pytestmark = pytest.mark.timeout(180)
 
 
@@ -58,7 +58,7 @@ def test_run_records_every_topic_and_exits_cleanly(rig):
     proc = start_rig(rig)
     try:
         watch = StatusWatch(rig)
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         # The supervisor's loop runs real-time where the machine allows it (root here; the
         # status line says why not elsewhere), and its children do not inherit it.
         realtime = os.sched_getscheduler(proc.pid) & 0xFF == os.SCHED_FIFO
@@ -94,7 +94,7 @@ def test_sigkill_logger_loses_at_most_the_last_second(rig):
     proc = start_rig(rig)
     try:
         watch = StatusWatch(rig)
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         time.sleep(3.0)
         pid = child_pid(rig, "logger")
         (first,) = episodes(rig["out"])
@@ -125,7 +125,7 @@ def test_inference_stopped_or_killed_degrades_then_recovers(rig):
     proc = start_rig(rig)
     try:
         watch = StatusWatch(rig)
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         pid = child_pid(rig, "inference")
 
         os.kill(pid, signal.SIGSTOP)          # hung: misses, then heartbeat late
@@ -154,7 +154,7 @@ def test_random_bytes_on_every_topic_crash_nothing_and_are_counted(rig):
     proc = start_rig(rig)
     try:
         watch = StatusWatch(rig)
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         hb = watch.transport.raw_subscriber(topics.ALL_HEARTBEATS)
         rng = random.Random(1)
         targets = FIXED_TOPICS + [topics.camera_image("head")]
@@ -184,7 +184,7 @@ def test_estop_latches_and_ctrl_c_leaves_no_orphan(rig):
     proc = start_rig(rig)
     try:
         watch = StatusWatch(rig)
-        assert watch.wait_mode({"RUN"}, 60), stop(proc)
+        assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         cli = [sys.executable, "-m", "tools.cli", "estop", "--task", str(rig["config"])]
         assert subprocess.run(cli, cwd=REPO, capture_output=True, timeout=30).returncode == 0
         assert watch.wait_mode({"ESTOP"}, 5)

@@ -298,3 +298,23 @@ def test_the_reason_tells_late_predictions_from_none_at_all():
     for k in range(25, 28):
         mode, reason = step(sup, k, False)
     assert reason.endswith("no prediction has arrived since step 25"), reason
+
+
+def test_recovering_in_degraded_says_so_and_stragglers_do_not_rewrite_the_account():
+    sup = make(degraded_after_misses=2, recover_after_ok=3, safe_after_degraded_s=5.0)
+    for k in range(3):
+        step(sup, k, True)
+    for k in range(3, 6):
+        step(sup, k, False)
+    mode, reason = step(sup, 6, True)                       # one on time: still DEGRADED, recovering
+    assert mode == "DEGRADED" and reason == "recovering: 1 of 3 on-time predictions in a row", reason
+    for k in range(7, 9):
+        step(sup, k, True)
+    assert sup.mode(0.9)[0] == "RUN"
+    for k in range(9, 12):                                  # a new run of misses …
+        mode, reason = step(sup, k, False)
+    sup.prediction_arrived(10, 10 * PERIOD + 0.15)          # … whose own step 10 came 150 ms late
+    sup.prediction_arrived(4, 4 * PERIOD + 0.9)             # and a straggler of the first run
+    mode, reason = step(sup, 12, False)
+    assert "the latest prediction came 150 ms after its tick (step 10)" in reason, reason
+    assert sup.latency_p99_ms >= 150.0                      # the late ones count in the percentiles

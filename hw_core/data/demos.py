@@ -174,9 +174,8 @@ def _frames_by_stamp(ep: Episode) -> dict[int, str]:
 def _predictions(ep: Episode, frames: dict[int, str]) -> list[tuple[int, dict]]:
     # Left out: a prediction whose frame record is missing (the tail of a crashed file), and one
     # made before the predictor took the episode's latest start or reset (in flight when the
-    # logger opened the file: it belongs to what came before). A predictor that has taken no
-    # event yet (0) was made after any it missed, so it is fresh; logs from before predictions
-    # said when their predictor was reset keep every prediction.
+    # logger opened the file: it belongs to what came before). Logs from before predictions
+    # said when their predictor was reset (no field, or 0: unknown) keep every prediction.
     resets = [(t, body["header"]["stamp_ns"]) for t, body in _messages(ep, EVENT_TOPIC)
               if body["kind"] in ("start", "reset")]
     reset_times = [t for t, _ in resets]

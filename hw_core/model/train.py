@@ -384,6 +384,8 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
         if init_payload.get("stage", "world_model") == "autoencoder":
             raise TrainingError(f"--init {init}: a stage-1 (autoencoder) checkpoint; give it as --autoencoder")
         cfg = ModelConfig.from_dict(init_payload["config"])  # fine-tuning keeps the model's shapes
+        # … but not how that model was trained: whether this run trains the head alone is its own.
+        cfg = dataclasses.replace(cfg, train_dynamics=dataclasses.replace(cfg.train_dynamics, head_only=False))
         if not torque_head:
             raise TrainingError("--init keeps the model's torque head; --no-torque-head needs a new run")
     if resume is not None:
