@@ -370,3 +370,47 @@ def test_seed_roles_and_training_refuses_held_out_seeds(workspace, tmp_path, cap
                 "--cache-dir", str(root / "cache"), "--steps", "1"]) == 2
     err = capsys.readouterr().err
     assert "wipe_s1000_e0003.mcap" in err and "training must not see them" in err
+
+
+def test_train_head_fits_the_head_on_the_models_own_rollouts(workspace, capsys):
+    """`train head`: the torque head of a trained model fitted on its open-loop rollouts over
+    training episodes; the trunk stays as it was, the rollouts are kept for a second fit."""
+    import dataclasses
+
+    from hw_core.model.world_model import read_checkpoint
+
+    root, data, _ = workspace
+    cfg = micro_config()
+    cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(
+        cfg.dynamics, temporal_attention_levels=(), up_temporal_attention=False))   # steps keep context features
+    config = root / "micro_kept.json"
+    config.write_text(json.dumps(cfg.to_dict()))
+    out, cache = root / "kept", root / "cache"
+    common = ["--config", str(config), "--data", str(data), "--out", str(out), "--cache-dir", str(cache)]
+    assert run(["train", "autoencoder", *common, "--steps", "2"]) == 0
+    assert run(["train", "dynamics", *common, "--steps", "2"]) == 0
+    fitted = root / "head_fit"
+    argv = ["train", "head", "--init", str(out / "model.pt"), "--data", str(data), "--out", str(fitted),
+            "--cache-dir", str(cache), "--episodes", "3", "--segment", "5", "--steps", "30", "--batch-size", "16"]
+    capsys.readouterr()
+    assert run(argv) == 0
+    err = capsys.readouterr().err
+    assert "rolling" in err and "held-out rollout torque loss" in err
+    before, after = read_checkpoint(out / "model.pt"), read_checkpoint(fitted / "model.pt")
+    head = "dynamics.torque_head."
+    assert all(torch.equal(before["state_dict"][k], v) for k, v in after["state_dict"].items() if not k.startswith(head))
+    assert not all(torch.equal(before["state_dict"][k], v) for k, v in after["state_dict"].items() if k.startswith(head))
+    summary = json.loads((fitted / "head_on_rollouts.json").read_text())
+    assert summary["records"] > 0 and summary["held_out_steps"] > 0
+    assert np.isfinite(summary["held_out_loss_before"]) and np.isfinite(summary["held_out_loss_after"])
+    # A second fit with other settings reuses the rollouts.
+    assert run(argv[:-4] + ["--steps", "10", "--batch-size", "16"]) == 0
+    assert "rollout records of" in capsys.readouterr().err
+    # Without the model, it says what to give; a model whose steps run the whole window is refused.
+    assert run(["train", "head", "--data", str(data), "--out", str(fitted)]) == 2
+    assert "--init M" in capsys.readouterr().err
+    whole_window = root / "out" / "model.pt"          # test_train_both_stages_resume_and_eval's micro model
+    if whole_window.exists():
+        assert run(["train", "head", "--init", str(whole_window), "--data", str(data), "--out", str(root / "x"),
+                    "--cache-dir", str(cache), "--episodes", "2"]) == 2
+        assert "keep the context features" in capsys.readouterr().err

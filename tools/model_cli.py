@@ -4,6 +4,7 @@
     hapticworld train dynamics    --config tiny --data DIR [--autoencoder CKPT] [--no-torque-head]
     hapticworld train dynamics    --data DIR --init models/tiny/model.pt     (fine-tune a model)
     hapticworld train dynamics    --data DIR --init M --head-only [--torque-hidden W]  (refit its torque head)
+    hapticworld train head        --data DIR --init M --out DIR [--episodes 240]  (fit the head on the model's rollouts)
     hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes held-out|val|all]
     hapticworld baseline --data TRAIN_DIR --eval DIR [--history 8] [--json] [--save FILE]   (commands-only torque)
 
@@ -29,6 +30,8 @@ def cmd_train(args) -> int:
     from hw_core.model.train import TrainingError, run_training
     from hw_core.model.world_model import ModelFileError
 
+    if args.stage == "head":
+        return cmd_train_head(args)
     try:
         cfg = get_config(args.config)
         run_training(args.stage, cfg, args.data, out_dir=args.out, steps=args.steps, resume=args.resume,
@@ -39,6 +42,23 @@ def cmd_train(args) -> int:
                      torque_hidden=args.torque_hidden, head_only=args.head_only,
                      cache_dir=args.cache_dir, device=args.device)
     except (ModelConfigError, DatasetError, TrainingError, ModelFileError) as exc:
+        return _error(str(exc))
+    return 0
+
+
+def cmd_train_head(args) -> int:
+    from hw_core.model.dataset import DatasetError
+    from hw_core.model.head_on_rollouts import HeadFitError, fit_head_on_rollouts
+    from hw_core.model.world_model import ModelFileError
+
+    if args.init is None or args.out is None:
+        return _error("train head fits the torque head of a trained model on its own rollouts: give the model "
+                      "with --init M and where the fitted one goes with --out DIR")
+    try:
+        fit_head_on_rollouts(args.init, args.data, args.out, episodes=args.episodes, segment=args.segment,
+                             steps=args.steps or 3000, batch_size=args.batch_size or 256, lr=args.lr or 3e-4,
+                             cache_dir=args.cache_dir, log=lambda message: print(message, file=sys.stderr, flush=True))
+    except (DatasetError, HeadFitError, ModelFileError) as exc:
         return _error(str(exc))
     return 0
 
@@ -78,7 +98,9 @@ def cmd_baseline(args) -> int:
 
 def register(sub) -> None:
     train = sub.add_parser("train", help="train the world model: stage 1 autoencoder, stage 2 dynamics + torque head")
-    train.add_argument("stage", choices=("autoencoder", "dynamics"))
+    train.add_argument("stage", choices=("autoencoder", "dynamics", "head"),
+                       help="autoencoder, dynamics, or head: the torque head of --init M fitted on M's own "
+                            "open-loop rollouts (hw_core/model/head_on_rollouts.py)")
     train.add_argument("--config", default="tiny", help="tiny, iws, or a .json model config (default tiny)")
     train.add_argument("--data", required=True, type=Path, metavar="DIR", help="folder of play episodes (*.mcap)")
     train.add_argument("--out", type=Path, metavar="DIR", help="where checkpoints go (default runs/model/<config>)")
@@ -103,6 +125,10 @@ def register(sub) -> None:
     train.add_argument("--head-only", action="store_true",
                        help="dynamics, with --init: train only the torque head, on the frozen trunk (a readout "
                             "refit: the trunk's forward pass, no backward through it)")
+    train.add_argument("--episodes", type=int, default=240, metavar="N",
+                       help="head: training episodes rolled out (spread over the folder; default 240)")
+    train.add_argument("--segment", type=int, default=50, metavar="N",
+                       help="head: open-loop rollout length, as eval's (default 50)")
     train.add_argument("--batch-size", type=int, metavar="B", help="per process (default: the config's)")
     train.add_argument("--lr", type=float, metavar="LR", help="learning rate after warm-up (default: the config's; "
                                                               "also replaces a resumed run's)")

@@ -61,11 +61,19 @@ class WorldModelRunner:
         self._torque_readout = (TorqueReadout(head, model.norm.tau_std, model.norm.tau_mean,
                                               self.cfg.dynamics.torque_reads_action)
                                 if head is not None and self.keep_context_features else None)
+        # Called with what the compiled readout reads at every step (features, noise and action
+        # embeddings, command features): the head fit on rollouts records it (head_on_rollouts).
+        self.on_torque_read = None
         self._tau_std, self._tau_mean = (b.detach().cpu().numpy().astype(np.float64)
                                          for b in (model.norm.tau_std, model.norm.tau_mean))
         size = self.cfg.image_size
         self._decoder_noise = model.schedule.noise_like(
             torch.empty(1, 3, size, size), torch.Generator().manual_seed(self.seed + 1)).to(self.device)
+
+    @property
+    def reads_torque_per_step(self) -> bool:
+        """Whether a step reads its torque through the compiled readout (kept context features)."""
+        return self._torque_readout is not None
 
     # ------------------------------------------------------------------ context
     @torch.inference_mode()
@@ -188,7 +196,10 @@ class WorldModelRunner:
             last = i == len(self._levels) - 2
             if last and dynamics.torque_head is not None:   # (a benchmark switches it off)
                 hook = dynamics.torque_features_hook
-                tau = self._torque_readout(h if hook is None else hook(h), noise_emb, action_emb, action)  # (8,) N·m
+                read = h if hook is None else hook(h)
+                if self.on_torque_read is not None:
+                    self.on_torque_read(read, noise_emb, action_emb, action)
+                tau = self._torque_readout(read, noise_emb, action_emb, action)  # (8,) N·m
         return x, tau
 
     @torch.inference_mode()
