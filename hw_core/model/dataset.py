@@ -77,14 +77,19 @@ def data_fingerprint(paths: list[Path], data_dir: Path, data_cfg: DataConfig, im
     return digest.hexdigest()[:32]
 
 
-def episode_digest(path: Path) -> str:
-    """An episode file's identity whatever its folder or name: a hash of its bytes. A model
-    records those of its training episodes, so that `eval` never scores one of them."""
+def file_digest(path: Path) -> str:
+    """A file's identity whatever its folder or name: a hash of its bytes (16 hex digits)."""
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()[:16]
+
+
+def episode_digest(path: Path) -> str:
+    """An episode file's identity (file_digest). A model records those of its training
+    episodes, so that `eval` never scores one of them."""
+    return file_digest(path)
 
 
 def episode_digests(data_dir: Path | str, names: list[str] | None = None) -> dict[str, str]:

@@ -18,7 +18,6 @@ episodes are held out of the fit, and the loss on them is reported before and af
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from pathlib import Path
@@ -27,7 +26,7 @@ from typing import Callable
 import torch
 import torch.nn.functional as F
 
-from hw_core.model.dataset import PlayDataset
+from hw_core.model.dataset import PlayDataset, file_digest
 from hw_core.model.evaluate import roll_out
 from hw_core.model.progress import ProgressBar
 from hw_core.model.rollout import WorldModelRunner
@@ -39,10 +38,6 @@ RECORDS_FORMAT = "hapticworld.rollout_records/1"
 
 class HeadFitError(RuntimeError):
     """A head fit that cannot be done as asked; the message says what to change."""
-
-
-def file_digest(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
 def spread(names: list[str], count: int) -> list[str]:

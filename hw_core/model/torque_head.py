@@ -89,6 +89,7 @@ class TorqueReadout:
         )
         self._channels, self._eps, self._reads_action = channels, float(norm.eps), reads_action
         self._command_dim = head.command_dim
+        self._no_commands = np.zeros(0, np.float32)   # what a head without them is given, made once
         self(torch.zeros(1, channels, 1, 1), torch.zeros(1, w.shape[1] - channels),
              torch.zeros(1, w.shape[1] - channels), torch.zeros(self._command_dim))  # compile now
 
@@ -96,18 +97,17 @@ class TorqueReadout:
                  commands: torch.Tensor | None = None) -> np.ndarray:
         """features (1, C, H, W) mid-stack; noise_emb, action_emb (1, E); commands (A,) the
         frame's command features (a head that reads them) → torque (8,) N·m."""
-        if commands is None or not self._command_dim:
-            commands = torch.zeros(0)
+        command_values = self._no_commands
+        if self._command_dim:
+            command_values = commands.detach().float().reshape(-1).cpu().numpy()
+            if command_values.shape[0] != self._command_dim:
+                raise ValueError(f"the head reads {self._command_dim} command features, got {command_values.shape[0]}")
         if features.device.type != "cpu":            # pool where the features are; move C numbers
             features, noise_emb, action_emb = features.mean((2, 3)).cpu(), noise_emb.cpu(), action_emb.cpu()
-            commands = commands.cpu()
         if features.dtype != torch.float32:          # bf16 autocast: the readout is float32
             features, noise_emb, action_emb = features.float(), noise_emb.float(), action_emb.float()
-        commands = commands.float().reshape(-1)
-        if commands.shape[0] != self._command_dim:
-            raise ValueError(f"the head reads {self._command_dim} command features, got {commands.shape[0]}")
         return _readout(features.numpy().reshape(self._channels, -1), noise_emb.numpy()[0],
-                        action_emb.numpy()[0], self._reads_action, *self._weights, self._eps, commands.numpy())
+                        action_emb.numpy()[0], self._reads_action, *self._weights, self._eps, command_values)
 
 
 # reassociation (vectorised sums) and contraction (fused multiply-add), but NaN and ∞ keep
