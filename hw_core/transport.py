@@ -155,7 +155,7 @@ class Publisher:
 
     def __init__(self, transport: "Transport", topic: Topic):
         self.topic = topic
-        self._source = transport.source
+        self._source = Header(source=transport.source).source  # checked once: every header carries it
         self._seq = 0
         self._transport = transport
         lossless = topic.qos is QoS.LOSSLESS
@@ -171,7 +171,7 @@ class Publisher:
             raise TypeError(f"{self.topic.name} carries {self.topic.msg_type.__name__}, "
                             f"not {type(msg).__name__}")
         self._seq += 1
-        msg = msg.with_header(Header(seq=self._seq, source=self._source, stamp_ns=stamp_ns()))
+        msg = msg.with_header(Header.of_checked(self._seq, self._source, stamp_ns()))
         self._pub.put(self._transport.wire_payload(msg.encode()))
         return msg
 

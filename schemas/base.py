@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any, Annotated, ClassVar
 
 import msgpack
+import msgspec
 
 MAX_U63 = 2**63 - 1
 MAX_PAYLOAD_BYTES = 16 * 1024 * 1024  # a JPEG frame at 4K is well under this
@@ -43,6 +44,16 @@ class Spec:
 
     def to_json(self, value: Any) -> Any:
         return value
+
+    def wire_type(self) -> Any:
+        """The msgspec type that accepts on the wire what `check` accepts, or stricter, and
+        decodes it to what `check` returns (see `_wire_decoder`); None: no fast path."""
+        return None
+
+
+# The largest finite float: bounds that refuse inf and NaN (as `Float.check` does) where a
+# field itself has none.
+_FLOAT_MAX = 1.7976931348623157e308
 
 
 def _is_number(value: Any) -> bool:
@@ -70,6 +81,9 @@ class Float(Spec):
     def json_schema(self):
         return {"type": "number"}
 
+    def wire_type(self):
+        return Annotated[float, msgspec.Meta(ge=max(self.lo, -_FLOAT_MAX), le=min(self.hi, _FLOAT_MAX))]
+
 
 @dataclass(frozen=True)
 class Int(Spec):
@@ -86,6 +100,9 @@ class Int(Spec):
     def json_schema(self):
         return {"type": "integer"}
 
+    def wire_type(self):
+        return Annotated[int, msgspec.Meta(ge=self.lo, le=self.hi)]
+
 
 @dataclass(frozen=True)
 class Bool(Spec):
@@ -96,6 +113,9 @@ class Bool(Spec):
 
     def json_schema(self):
         return {"type": "boolean"}
+
+    def wire_type(self):
+        return bool
 
 
 @dataclass(frozen=True)
@@ -118,6 +138,12 @@ class Str(Spec):
             schema["enum"] = list(self.choices)
         return schema
 
+    def wire_type(self):
+        if self.choices is None:
+            return Annotated[str, msgspec.Meta(max_length=self.max_len)]
+        allowed = tuple(c for c in self.choices if len(c) <= self.max_len)
+        return typing.Literal[allowed] if allowed else None
+
 
 @dataclass(frozen=True)
 class Bytes(Spec):
@@ -134,6 +160,9 @@ class Bytes(Spec):
 
     def json_schema(self):
         return {"type": "string", "contentEncoding": "base64"}
+
+    def wire_type(self):
+        return Annotated[bytes, msgspec.Meta(max_length=self.max_len)]
 
     def to_json(self, value):
         return base64.b64encode(value).decode("ascii")
@@ -195,6 +224,15 @@ class ListOf(Spec):
     def to_json(self, value):
         return [self.item.to_json(v) for v in value]
 
+    def wire_type(self):
+        item = self.item.wire_type()
+        if item is None:
+            return None
+        if self.length is not None and self.length > self.max_len:
+            return None  # `check` refuses every value
+        longest = self.max_len if self.length is None else self.length
+        return Annotated[tuple[item, ...], msgspec.Meta(min_length=self.length or 0, max_length=longest)]
+
 
 _PLAIN_NUMBERS = frozenset((float, int))
 _PLAIN_INTS = frozenset((int,))
@@ -223,6 +261,14 @@ class Header:
         for name, spec in self.SPECS.items():
             object.__setattr__(self, name, spec.check(f"header.{name}", getattr(self, name)))
 
+    @classmethod
+    def of_checked(cls, seq: int, source: str, stamp_ns: int) -> "Header":
+        """A header of values already known to pass SPECS (a decoded wire header; a
+        publisher's own count, checked name and clock), made without checking them again."""
+        header = object.__new__(cls)
+        header.__dict__.update(seq=seq, source=source, stamp_ns=stamp_ns)
+        return header
+
 
 # ----------------------------------------------------------------------------- messages
 REGISTRY: dict[str, type] = {}
@@ -250,13 +296,27 @@ class Message:
         body = {name: getattr(self, name) for name in self.FIELDS}
         h = self.header
         body["_h"] = [self.SCHEMA, self.VERSION, h.seq, h.source, h.stamp_ns]
-        return msgpack.packb(body, use_bin_type=True)
+        return _ENCODER.encode(body)  # the bytes msgpack.packb(body, use_bin_type=True) makes, faster
 
     @classmethod
     def decode(cls, payload: bytes):
-        """bytes → message of exactly this type, or SchemaError."""
-        obj = from_wire(cls, _unpack(payload))
-        return obj
+        """bytes → message of exactly this type, or SchemaError.
+
+        A valid message takes the compiled path (`_wire_decoder`, ~3 × faster: decoding is
+        most of a hop's own cost); anything it refuses goes through `from_wire`, the
+        reference, which says what is wrong (or, where the compiled path is stricter, accepts)."""
+        decoder = _WIRE_DECODERS.get(cls)
+        if decoder is None:
+            decoder = _WIRE_DECODERS[cls] = _wire_decoder(cls)
+        if decoder is not False and isinstance(payload, (bytes, bytearray, memoryview)) \
+                and len(payload) <= MAX_PAYLOAD_BYTES + 4096:
+            try:
+                wire = decoder.decode(payload)
+            except Exception:  # msgspec's own errors, and e.g. UnicodeDecodeError on a bad key
+                pass
+            else:
+                return _from_decoded(cls, wire)
+        return from_wire(cls, _unpack(payload))
 
     def with_header(self, header: Header):
         """The same message under another header (a publisher stamps every message it sends).
@@ -325,6 +385,46 @@ def from_wire(cls: type, obj: Any):
         raise SchemaError(f"{cls.SCHEMA}: missing fields {sorted(missing)}, unknown {sorted(map(str, extra))}")
     header = Header(seq=h[2], source=h[3], stamp_ns=h[4])
     return cls(header=header, **{name: obj[name] for name in cls.FIELDS})
+
+
+# ----------------------------------------------------------------------------- compiled decode
+# Each message type's wire form as a msgspec Struct, built from its field specs
+# (`Spec.wire_type`): msgspec checks types, ranges and lengths in C. It accepts exactly what
+# `from_wire` accepts, or less (tests/test_schemas.py holds the two to that).
+_WIRE_DECODERS: dict[type, Any] = {}
+_ENCODER = msgspec.msgpack.Encoder()
+_WIRE_HEADER_FIELD = "wire_header_"  # the Struct's name for "_h" (no message field is so named)
+
+
+def _wire_decoder(cls: type):
+    """A msgspec decoder of `cls`'s wire form, or False where a spec has no wire type."""
+    fields = []
+    for name, spec in cls.FIELDS.items():
+        wire_type = spec.wire_type()
+        if wire_type is None or name == _WIRE_HEADER_FIELD:
+            return False
+        fields.append((name, wire_type))
+    header = tuple[typing.Literal[cls.SCHEMA], typing.Literal[cls.VERSION],
+                   Header.SPECS["seq"].wire_type(), Header.SPECS["source"].wire_type(),
+                   Header.SPECS["stamp_ns"].wire_type()]
+    fields.append((_WIRE_HEADER_FIELD, header, msgspec.field(name="_h")))
+    struct = msgspec.defstruct(f"{cls.__name__}Wire", fields, forbid_unknown_fields=True)
+    return msgspec.msgpack.Decoder(struct)
+
+
+def _from_decoded(cls: type, wire) -> "Message":
+    """The message of a decoded wire Struct. Its fields passed the checks their specs make
+    (as the wire types), so they are set without checking again; the type's own cross-field
+    `validate` still runs."""
+    h = getattr(wire, _WIRE_HEADER_FIELD)
+    header = Header.of_checked(h[2], h[3], h[4])
+    msg = object.__new__(cls)
+    values = msg.__dict__
+    for name in cls.FIELDS:
+        values[name] = getattr(wire, name)
+    values["header"] = header
+    msg.validate()
+    return msg
 
 
 def decode_any(payload: bytes) -> Message:

@@ -1,5 +1,6 @@
 import dataclasses
 import math
+import re
 
 import msgpack
 import numpy as np
@@ -38,6 +39,9 @@ def test_every_design_message_exists():
 def test_round_trip(cls, data):
     msg = data.draw(messages(cls))
     wire = msg.encode()
+    body = {name: getattr(msg, name) for name in cls.FIELDS}
+    body["_h"] = [cls.SCHEMA, cls.VERSION, msg.header.seq, msg.header.source, msg.header.stamp_ns]
+    assert wire == msgpack.packb(body, use_bin_type=True)  # the wire form, byte for byte
     assert cls.decode(wire) == msg
     assert decode_any(wire) == msg
 
@@ -215,3 +219,66 @@ def test_an_episode_name_cannot_smuggle_a_path(name):
     with pytest.raises(SchemaError, match="episode"):
         EpisodeEvent(kind="start", episode=name, note="")
     assert EpisodeEvent(kind="start", episode="demo_a-1.2", note="").episode == "demo_a-1.2"
+
+
+# The compiled decode path (schemas/base.py `_wire_decoder`) must accept nothing the
+# reference (`from_wire`) refuses, and decode what it accepts to the same message.
+def _compiled(cls, payload):
+    from schemas.base import _from_decoded, _wire_decoder
+    try:
+        return _from_decoded(cls, _wire_decoder(cls).decode(payload))
+    except Exception:  # refused (msgspec's errors, a bad key's UnicodeDecodeError, …)
+        return None
+
+
+def _reference(cls, payload):
+    from schemas.base import _unpack, from_wire
+    try:
+        return from_wire(cls, _unpack(payload))
+    except SchemaError:
+        return None
+
+
+def test_every_message_type_has_a_compiled_decoder():
+    from schemas.base import _wire_decoder
+    assert [c.__name__ for c in ALL_TYPES if _wire_decoder(c) is False] == []
+
+
+@pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda c: c.__name__)
+@settings(max_examples=150, deadline=None)
+@given(value=msgpack_values, data=st.data())
+def test_the_compiled_decoder_accepts_only_what_the_reference_accepts(cls, value, data):
+    msg = data.draw(messages(cls))
+    valid = msg.encode()
+    assert _compiled(cls, valid) == msg == _reference(cls, valid)
+    body = msgpack.unpackb(valid, raw=False)
+    key = data.draw(st.sampled_from(sorted(body)))
+    if key == "_h":  # the header's items one by one, too
+        header = list(body["_h"])
+        header[data.draw(st.integers(0, 4))] = value
+        body["_h"] = header
+    else:
+        body[key] = value
+    for candidate in (value, body):
+        payload = _packable(candidate)
+        if payload is None:
+            continue
+        compiled = _compiled(cls, payload)
+        if compiled is not None:
+            assert compiled == _reference(cls, payload)
+            assert cls.decode(payload) == compiled
+
+
+def test_near_misses_take_the_reference_path_and_its_message():
+    base = msgpack.unpackb(joint_state().encode(), raw=False)
+    cases = {
+        "q": ([0.0] * 7 + [float("nan")], "q[7]"), "dq": ([0.0] * 7, "dq: expected 8 values"),
+        "motor_state": ([True] * 8, "motor_state[0]"), "enabled": (1, "enabled: expected a bool"),
+        "role": ("leaderx", "role: 'leaderx' is not one of"),
+        "_h": (["hw.JointState", 2, 0, "", 0], "expected hw.JointState v1"),
+    }
+    for key, (value, says) in cases.items():
+        payload = msgpack.packb({**base, key: value}, use_bin_type=True)
+        assert _compiled(JointState, payload) is None
+        with pytest.raises(SchemaError, match=re.escape(says)):
+            JointState.decode(payload)
