@@ -70,18 +70,22 @@ def main(argv=None) -> int:
             udp.sendto(data, addr)
 
     threading.Thread(target=udp_echo, daemon=True).start()
-    transports = [Transport(cfg, f"bench_echo_{name}") for name, cfg in links.items()]
-    for transport in transports:
-        for kind in HOP_MESSAGES:
-            # Answer on zenoh's own thread, as the UDP echo answers from a blocking recv.
-            transport.on_message(ping_topic(kind), transport.publisher(pong_topic(kind)).put)
-    refused = request_realtime(args.realtime_priority)
-    if refused:
-        print(refused, file=sys.stderr)
-    stop.wait()
-    for transport in transports:
-        transport.close()
-    udp.close()
+    transports = []
+    try:
+        for name, cfg in links.items():
+            transport = Transport(cfg, f"bench_echo_{name}")
+            transports.append(transport)
+            for kind in HOP_MESSAGES:
+                # Answer on zenoh's own thread, as the UDP echo answers from a blocking recv.
+                transport.on_message(ping_topic(kind), transport.publisher(pong_topic(kind)).put)
+        refused = request_realtime(args.realtime_priority)
+        if refused:
+            print(refused, file=sys.stderr)
+        stop.wait()
+    finally:  # every session closed, also when one failed to open (an open one can hang the exit)
+        for transport in transports:
+            transport.close()
+        udp.close()
     return 0
 
 
@@ -89,8 +93,10 @@ def ping(links: dict, udp_port: int, out: str, hops: int, realtime_priority: int
     """The pinging end, in a process of its own (see the module's docstring)."""
     from hw_core.bench.pipeline import _measure_hops, _Pinger
 
-    pingers = [_Pinger(name, cfg) for name, cfg in links.items()]
+    pingers = []
     try:
+        for name, cfg in links.items():  # one by one: those made are closed if one fails
+            pingers.append(_Pinger(name, cfg))
         refused = request_realtime(realtime_priority)
         trips = _measure_hops(pingers, udp_port, hops)
     finally:

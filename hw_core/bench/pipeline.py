@@ -80,7 +80,11 @@ class _Pinger:
     def __init__(self, name: str, config: TransportConfig):
         self.name = name
         self.hub = Transport(config, f"bench_hub_{name}", is_hub=True)
-        self.transport = Transport(config, f"bench_{name}")
+        try:
+            self.transport = Transport(config, f"bench_{name}")
+        except BaseException:
+            self.hub.close()  # an open session left to the interpreter's exit can hang it
+            raise
         self.arrived = threading.Event()
         self.arrived_ns = 0
         self.trip = 0        # the number of the ping being answered
@@ -255,7 +259,8 @@ def run_pipeline_bench(duration_s: float = 10.0, task: str = "demo_replay", hops
         try:
             ticks = transport.subscriber(topics.WORLD_TICK, keep_all=True)
             status = transport.subscriber(topics.SUPERVISOR_STATUS, keep_all=True)
-            pingers = [_Pinger(name, TransportConfig(**fields)) for name, fields in links.items()]
+            for name, fields in links.items():  # one by one: those made are closed if one fails
+                pingers.append(_Pinger(name, TransportConfig(**fields)))
             # The hops are timed under the running rig's load, not under its start's imports.
             deadline = time.monotonic() + RIG_START_TIMEOUT_S
             last_status = None
