@@ -31,6 +31,7 @@ from hw_core.transport_config import (  # noqa: F401 (re-exported)
     DEFAULT_HUB, LOCAL_LINKS, UNIXSOCK_DIR, TlsConfig, TransportConfig, TransportConfigError,
 )
 from schemas import Header, Message, SchemaError
+from schemas.base import MAX_U63
 
 log = logging.getLogger("hw.transport")
 
@@ -166,12 +167,18 @@ class Publisher:
             priority=zenoh.Priority.DATA if lossless else zenoh.Priority.REAL_TIME,
         )
 
-    def put(self, msg: Message) -> Message:
+    def put(self, msg: Message, stamp: "int | None" = None) -> Message:
+        """Publish `msg` under this publisher's next header, stamped now, or at `stamp` (wall
+        ns: the instant the message describes, e.g. a CAN cycle's, taken earlier)."""
         if not isinstance(msg, self.topic.msg_type):
             raise TypeError(f"{self.topic.name} carries {self.topic.msg_type.__name__}, "
                             f"not {type(msg).__name__}")
+        if stamp is None:
+            stamp = stamp_ns()
+        elif isinstance(stamp, bool) or not isinstance(stamp, int) or not 0 <= stamp <= MAX_U63:
+            raise ValueError(f"stamp: {stamp!r} is not a wall-clock time in ns")
         self._seq += 1
-        msg = msg.with_header(Header.of_checked(self._seq, self._source, stamp_ns()))
+        msg = msg.with_header(Header.of_checked(self._seq, self._source, stamp))
         self._pub.put(self._transport.wire_payload(msg.encode()))
         return msg
 

@@ -94,7 +94,7 @@ def run_arm(rt: ProcessRuntime, role: str, cfg, arm, model, device) -> None:
     if refused:
         rt.log.warning("[%s] realtime_priority: %s", role, refused)
     for cycle in rt.loop(arm.loop_hz):
-        now = mono_s()
+        now, now_wall_ns = mono_s(), stamp_ns()  # the cycle's instant: its law's clock, its state's stamp
         gate.on_cycle(cycle.t, cycle.now)
         status = status_sub.latest()
         if status is not None:
@@ -132,7 +132,7 @@ def run_arm(rt: ProcessRuntime, role: str, cfg, arm, model, device) -> None:
                 cmd = torque_sub.latest()
                 if cmd is not None:
                     control.on_torque_command(cmd.tau, cmd.header.stamp_ns, cmd.feedback_on, now, cmd.step)
-                wire, _ = control.compute(now, stamp_ns(), q, dq)
+                wire, _ = control.compute(now, now_wall_ns, q, dq)
                 motors.send_torques(wire)
                 own = ("ok", control.reason)
             else:
@@ -152,9 +152,13 @@ def run_arm(rt: ProcessRuntime, role: str, cfg, arm, model, device) -> None:
             emulator_gone(device)
             continue
         if cycle.index % publish_every == 0:
+            # Stamped with the cycle's instant, the time its law computed tau_cmd with (the
+            # frames go out right after): a stamp taken now would move with the bus exchange's
+            # length, and a rate read off the states would not be the one the law keeps.
             state_pub.put(JointState(role=role, q=q, dq=dq, tau=tau, tau_cmd=wire,
                                      motor_state=[m.state for m in motors.motors], enabled=True,
-                                     feedback_step=control.cmd_step if role == "leader" else -1))
+                                     feedback_step=control.cmd_step if role == "leader" else -1),
+                          stamp=now_wall_ns)
     # Stopping (SIGTERM, or the supervisor died: PR_SET_PDEATHSIG sends SIGTERM to the arms).
     # Leader: feedback fades out while gravity compensation holds, then gravity ramps out, and
     # only then are the motors disabled (open_arm's exit): no step in what the hand feels.

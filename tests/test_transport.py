@@ -40,6 +40,20 @@ def test_typed_round_trip_fills_the_header(pair):
     assert got[0].header.source == "peer" and got[0].header.seq >= 1 and got[0].header.stamp_ns > 0
 
 
+def test_a_message_can_carry_the_instant_it_describes(pair):
+    hub, peer = pair
+    sub = hub.subscriber(topics.WORLD_TICK, keep_all=True)
+    pub = peer.publisher(topics.WORLD_TICK)
+    assert _wait_route(pub, sub, Tick(step=1, deadline_ns=5, period_ns=100))
+    sent = pub.put(Tick(step=2, deadline_ns=5, period_ns=100), stamp=123_456_789)
+    assert sent.header.stamp_ns == 123_456_789
+    got = wait_for(lambda: [m for m in sub.drain() if m.step == 2], 5.0)
+    assert got and got[0].header.stamp_ns == 123_456_789 and got[0].header.seq == sent.header.seq
+    for bad in (-1, 2**63, 1.5, True):
+        with pytest.raises(ValueError, match="stamp"):
+            pub.put(Tick(step=3, deadline_ns=5, period_ns=100), stamp=bad)
+
+
 def test_lossless_subscriber_sees_every_message(pair):
     hub, peer = pair
     sub = hub.subscriber(topics.EPISODE_EVENT, keep_all=True)   # a LOSSLESS topic (BLOCK)

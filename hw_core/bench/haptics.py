@@ -8,8 +8,10 @@ step, as inference does) whose τ̂ on joint4 toggles by ±`step_nm` every 0.5 s
 - latency: from a Prediction's publish stamp to the first CAN cycle whose wire torque moved
   by more than 20 % of the expected change (prediction → haptics → arm_can → frame);
 - smoothness: the largest change of the feedback torque between two CAN cycles, next to the
-  raw step of the 10 Hz targets, and the fastest change over any 10 ms, next to the rate
-  limit — for the Kalman and the low-pass filter. Both leave out the cycles where the leader's
+  raw step of the 10 Hz targets, and as a share of what the rate limit allows over that
+  cycle's interval; the fastest change over any 10 ms, next to the rate limit — for the Kalman
+  and the low-pass filter. The states are stamped with their cycle's instant (arm_can), the
+  clock the leader's law keeps its rate by. Both leave out the cycles where the leader's
   joint-limit guard acts (a joint at or past its limit: the bench's own feedback pushes joint4
   there): the guard drops feedback to zero at once by design, which is a safety fall, not the
   filter's stream; how many cycles that was is printed beside them.
@@ -122,6 +124,7 @@ def _run_filter(filter_kind: str, duration_s: float, step_nm: float, realtime_pr
         "latency_p99_ms": percentile(latencies, 99),
         "largest_step_nm": _largest_step(feedback, at_limit),
         "largest_rate_nm_per_s": _largest_rate(stamps, feedback, at_limit, window_s=0.01),
+        "largest_step_share": _largest_step_share(stamps, feedback, at_limit, cfg.haptics.rate_limit_nm_per_s),
         "guard_cycles": int(at_limit.sum()),
         "cycles": len(collected),
     }
@@ -132,6 +135,21 @@ def _largest_step(feedback: np.ndarray, at_limit: np.ndarray) -> float:
     ok = ~(at_limit[:-1] | at_limit[1:])
     steps = np.abs(np.diff(feedback))[ok]
     return float(steps.max()) if len(steps) else 0.0
+
+
+def _largest_step_share(stamps_ns: np.ndarray, feedback: np.ndarray, at_limit: np.ndarray,
+                        rate_nm_per_s: float, max_dt_s: float = 0.01) -> float:
+    """The largest change between two consecutive CAN cycles as a share of what the rate
+    limit allows over their interval (the leader's law: rate × its cycle's dt, dt bounded by
+    `max_dt_s`); above 1 is a step larger than the rate limit. Cycles at a joint limit are
+    left out, as in `_largest_step`."""
+    if len(feedback) < 2:
+        return 0.0
+    ok = ~(at_limit[:-1] | at_limit[1:])
+    dt = np.minimum(np.diff(stamps_ns) / 1e9, max_dt_s)
+    allowed = rate_nm_per_s * np.maximum(dt, 1e-9)
+    share = np.abs(np.diff(feedback)) / allowed
+    return float(share[ok].max()) if ok.any() else 0.0
 
 
 def _largest_rate(stamps_ns: np.ndarray, feedback: np.ndarray, at_limit: np.ndarray, window_s: float) -> float:
@@ -163,6 +181,8 @@ def run_haptics_bench(duration_s: float = 10.0, step_nm: float = 2.0, realtime_p
             (f"{kind}_prediction_to_wire_p99_ms", r["latency_p99_ms"], "ms"),
             (f"{kind}_largest_step_per_cycle_nm", r["largest_step_nm"], f"N·m (raw 10 Hz target step: {2 * step_nm:g} N·m)"),
             (f"{kind}_largest_rate_nm_per_s", r["largest_rate_nm_per_s"], "N·m/s over any 10 ms (the rate limit: 60)"),
+            (f"{kind}_largest_step_share", r["largest_step_share"],
+             "of the rate limit × the cycle's interval (> 1: a step larger than the rate limit)"),
             (f"{kind}_guard_cycles", r["guard_cycles"], "CAN cycles at a joint limit (left out of the two above)"),
             (f"{kind}_cycles", r["cycles"], ""),
         ]
