@@ -17,7 +17,7 @@ import cv2
 from hw_core import topics
 from hw_core.camera import encode_jpeg
 from hw_core.can.protocol import MotorState
-from hw_core.clock import mono_s
+from hw_core.clock import mono_s, stamp_ns
 from hw_core.runtime import ProcessRuntime, process_args
 from schemas import N_JOINTS, CompressedImage, JointState
 
@@ -51,13 +51,14 @@ def main(argv=None) -> int:
         frames = 0
         try:
             for cycle in rt.loop(arm.publish_hz):
-                now = mono_s()
+                now, now_wall_ns = mono_s(), stamp_ns()  # the cycle's instant, as arm_can stamps its states
                 cmd = command_sub.latest()
                 if cmd is not None:
                     command_at = now
                 state = sim.advance(now, None if cmd is None else cmd.q)
                 state_pub.put(JointState(role="follower", q=state.q, dq=state.dq, tau=state.tau,
-                                         tau_cmd=state.tau_cmd, motor_state=ENABLED, enabled=True))
+                                         tau_cmd=state.tau_cmd, motor_state=ENABLED, enabled=True),
+                              stamp=now_wall_ns)
                 holding = now - command_at > command_timeout_s
                 rt.set_health("warn" if holding else "ok", "no command: holding position" if holding else "")
                 if now >= next_frame:

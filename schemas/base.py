@@ -130,7 +130,7 @@ class Str(Spec):
             raise SchemaError(f"{name}: longer than {self.max_len} characters")
         if self.choices is not None and value not in self.choices:
             raise SchemaError(f"{name}: {value!r} is not one of {list(self.choices)}")
-        return value
+        return value if type(value) is str else str(value)  # a subclass (numpy.str_, …) as a plain str
 
     def json_schema(self):
         schema = {"type": "string"}
@@ -150,8 +150,8 @@ class Bytes(Spec):
     max_len: int = MAX_PAYLOAD_BYTES
 
     def check(self, name, value):
-        if isinstance(value, (bytearray, memoryview)):
-            value = bytes(value)
+        if isinstance(value, (bytearray, memoryview)) or (isinstance(value, bytes) and type(value) is not bytes):
+            value = bytes(value)  # and a subclass of bytes as plain bytes
         if not isinstance(value, bytes):
             raise SchemaError(f"{name}: expected bytes, got {type(value).__name__}")
         if len(value) > self.max_len:

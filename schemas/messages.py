@@ -32,7 +32,9 @@ HEALTH_STATES = ("ok", "warn", "error", "fault")
 @message("hw.JointState", 1)
 class JointState(Message):
     """An arm's measured state. `tau` is what the motors report; `tau_cmd` what was last
-    sent on the wire (for the leader: gravity compensation + rendered feedback)."""
+    sent on the wire (for the leader: gravity compensation + rendered feedback). Its header
+    stamp is its CAN cycle's instant: when the cycle's law computed `tau_cmd` (the frames go
+    out right after; q, dq and tau are the motors' answers to them)."""
 
     role: Annotated[str, Str(16, ("leader", "follower"))]
     q: Annotated[tuple[float, ...], Q]

@@ -282,3 +282,16 @@ def test_near_misses_take_the_reference_path_and_its_message():
         assert _compiled(JointState, payload) is None
         with pytest.raises(SchemaError, match=re.escape(says)):
             JointState.decode(payload)
+
+
+def test_subclasses_of_str_and_bytes_are_stored_as_the_built_in_types():
+    event = EpisodeEvent(kind="start", episode="", note=np.str_("hi"))
+    assert type(event.note) is str
+    assert EpisodeEvent.decode(event.encode()) == event
+
+    class Tagged(bytes):
+        pass
+
+    image = CompressedImage(camera="head", format="jpeg", width=1, height=1, frame_index=0, data=Tagged(b"\xff"))
+    assert type(image.data) is bytes
+    assert CompressedImage.decode(image.encode()) == image

@@ -163,14 +163,14 @@ def leader_loop(emulator: str, rate_hz: float, duration_s: float, publish_hz: fl
                     break
                 stamps.append(cycle.now)
                 t0 = time.perf_counter()
-                now = mono_s()
+                now, now_wall_ns = mono_s(), stamp_ns()
                 gate.on_cycle(cycle.t, cycle.now)
                 status_sub.latest()
                 torque_sub.latest()
                 control.on_status("RUN", True, now)
-                control.on_torque_command(feedback, stamp_ns(), True, now, cycle.index)
+                control.on_torque_command(feedback, now_wall_ns, True, now, cycle.index)
                 t1 = time.perf_counter()
-                wire, _ = control.compute(now, stamp_ns(), q, dq)
+                wire, _ = control.compute(now, now_wall_ns, q, dq)
                 t2 = time.perf_counter()
                 timed.start_cycle()
                 try:
@@ -190,7 +190,7 @@ def leader_loop(emulator: str, rate_hz: float, duration_s: float, publish_hz: fl
                 if cycle.index % publish_every == 0:
                     state_pub.put(JointState(role="leader", q=q, dq=dq, tau=tau, tau_cmd=wire,
                                              motor_state=[m.state for m in motors.motors], enabled=True,
-                                             feedback_step=control.cmd_step))
+                                             feedback_step=control.cmd_step), stamp=now_wall_ns)
                 t5 = time.perf_counter()
                 encode = (timed.first_send_at or t3) - t2 - timed.recv_before_send_s
                 spent["inputs"] += t1 - t0

@@ -79,19 +79,20 @@ class _Pinger:
 
     def __init__(self, name: str, config: TransportConfig):
         self.name = name
-        self.hub = Transport(config, f"bench_hub_{name}", is_hub=True)
-        try:
-            self.transport = Transport(config, f"bench_{name}")
-        except BaseException:
-            self.hub.close()  # an open session left to the interpreter's exit can hang it
-            raise
         self.arrived = threading.Event()
         self.arrived_ns = 0
         self.trip = 0        # the number of the ping being answered
         self.pings = {}
-        for kind in HOP_MESSAGES:
-            self.transport.on_message(pong_topic(kind), self._on_pong)
-            self.pings[kind] = self.transport.publisher(ping_topic(kind))
+        self.hub = Transport(config, f"bench_hub_{name}", is_hub=True)
+        self.transport = None
+        try:
+            self.transport = Transport(config, f"bench_{name}")
+            for kind in HOP_MESSAGES:
+                self.transport.on_message(pong_topic(kind), self._on_pong)
+                self.pings[kind] = self.transport.publisher(ping_topic(kind))
+        except BaseException:
+            self.close()  # an open session left to the interpreter's exit can hang it
+            raise
 
     def _on_pong(self, msg) -> None:
         # The pong is received here, in zenoh's callback (as the echo answers in its own):
@@ -122,7 +123,8 @@ class _Pinger:
         return (self.arrived_ns - t0) / 1000.0
 
     def close(self) -> None:
-        self.transport.close()
+        if self.transport is not None:
+            self.transport.close()
         self.hub.close()
 
 
@@ -254,9 +256,10 @@ def run_pipeline_bench(duration_s: float = 10.0, task: str = "demo_replay", hops
         links_file.write_text(json.dumps(links))
         echo = subprocess.Popen([sys.executable, "-m", "hw_core.bench.echo", "--links", str(links_file),
                                  "--udp-port", str(udp_port)], cwd=REPO_ROOT)
-        transport = Transport(cfg.transport, "bench")
+        transport = None
         pingers = []
         try:
+            transport = Transport(cfg.transport, "bench")
             ticks = transport.subscriber(topics.WORLD_TICK, keep_all=True)
             status = transport.subscriber(topics.SUPERVISOR_STATUS, keep_all=True)
             for name, fields in links.items():  # one by one: those made are closed if one fails
@@ -283,7 +286,8 @@ def run_pipeline_bench(duration_s: float = 10.0, task: str = "demo_replay", hops
         finally:
             for pinger in pingers:
                 pinger.close()
-            transport.close()
+            if transport is not None:
+                transport.close()
             echo.terminate()
             echo.wait(5)
             if rig_proc.poll() is None:
