@@ -16,6 +16,7 @@ runs loops on the monotonic clock, counting overruns.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
 import signal
@@ -69,6 +70,16 @@ class LoopTimer:
     @property
     def rate_hz(self) -> float:
         return self._rate.rate_hz
+
+
+def freeze_heap() -> None:
+    """Collect once, then put every object alive now beyond the collector's reach
+    (`gc.freeze`), so that a loop's later full collections walk only what it made since. A
+    process's loop starts with this: a full collection over the ~30 000 objects its imports
+    and setup leave (the supervisor's: 3.7 ms here) would stall the loop for that long at a
+    moment nobody chose — a Tick or a CAN cycle that late."""
+    gc.collect()
+    gc.freeze()
 
 
 def request_realtime(priority: int) -> str:
@@ -196,6 +207,7 @@ class ProcessRuntime:
 
     def loop(self, rate_hz: float) -> Iterator[Cycle]:
         """Cycles at `rate_hz` until a stop is requested; heartbeats on the way."""
+        freeze_heap()  # setup is done: what it made is not the loop's to collect
         self._timer = LoopTimer(rate_hz)
         while not self.stop_requested:
             cycle = self._timer.wait()

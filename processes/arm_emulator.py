@@ -19,7 +19,7 @@ from hw_core.arm.device import EMULATOR_READY, die_with_parent, emulated_arm, wi
 from hw_core.can.bus import UDP_LOOPBACK, BusConfig, BusOpenError
 from hw_core.can.emulator_server import run_emulated_arm
 from hw_core.config import ConfigError, load_task
-from hw_core.runtime import request_realtime, setup_logging
+from hw_core.runtime import freeze_heap, request_realtime, setup_logging
 
 
 def main(argv=None) -> int:
@@ -46,6 +46,7 @@ def main(argv=None) -> int:
     refused = request_realtime(arm.realtime_priority)
     if refused:
         print(f"{args.role}-emulator: realtime_priority: {refused}", file=sys.stderr)
+    freeze_heap()  # the motors answer within the loop's cycle, never behind a full collection
     bus = BusConfig(interface=UDP_LOOPBACK, channel="0", fd=arm.fd, options={"serve": True})
     try:
         run_emulated_arm(bus, emulator, on_ready=ready, wire_log=wire_log_for(args.role, arm, args.run_dir))

@@ -23,7 +23,7 @@ from hw_core import topics
 from hw_core.clock import mono_s, stamp_ns
 from hw_core.config import TaskConfig, save_resolved
 from hw_core.procman import Child, process_argv, stop_all
-from hw_core.runtime import ProcessRuntime, Wakeup, request_realtime
+from hw_core.runtime import ProcessRuntime, Wakeup, freeze_heap, request_realtime
 from hw_core.status_line import StatusLine
 from hw_core.supervision import RateMeter, Supervision
 from hw_core.viewer import viewer_url
@@ -93,6 +93,7 @@ def run(cfg: TaskConfig, run_dir: Path, duration_s: float | None = None) -> int:
             status_line.note(f"operator view: {viewer_url(cfg.viewer.host, cfg.viewer.port, cfg.viewer.token)} "
                              f"(open it in a browser)")
 
+        freeze_heap()  # setup is done: no full collection over it stalls a Tick
         step, next_tick, next_cycle = 0, start, start
         tick_rate = RateMeter(window_s=2.0)
         status_period, next_status = 1.0 / cfg.rig.status_rate_hz, start

@@ -318,3 +318,17 @@ def test_recovering_in_degraded_says_so_and_stragglers_do_not_rewrite_the_accoun
     mode, reason = step(sup, 12, False)
     assert "the latest prediction came 150 ms after its tick (step 10)" in reason, reason
     assert sup.latency_p99_ms >= 150.0                      # the late ones count in the percentiles
+
+
+def test_a_loop_starts_with_its_setup_beyond_the_collectors_reach():
+    import gc
+
+    from hw_core.runtime import freeze_heap
+
+    made_in_setup = [object() for _ in range(10)]
+    before = gc.get_freeze_count()
+    try:
+        freeze_heap()
+        assert gc.get_freeze_count() >= before + len(made_in_setup)
+    finally:
+        gc.unfreeze()  # the test process's own heap back as it was

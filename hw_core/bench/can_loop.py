@@ -92,8 +92,9 @@ def interval_figures(stamps_s: list[float], duration_s: float) -> dict:
 
 def sleep_loop(rate_hz: float, duration_s: float) -> dict:
     """The baseline: the loop timer alone."""
-    from hw_core.runtime import LoopTimer
+    from hw_core.runtime import LoopTimer, freeze_heap
 
+    freeze_heap()  # as every loop starts
     timer, stamps = LoopTimer(rate_hz), []
     end = time.monotonic() + duration_s
     while True:
@@ -117,7 +118,7 @@ def leader_loop(emulator: str, rate_hz: float, duration_s: float, publish_hz: fl
     from hw_core.config import load_task
     from hw_core.ports import free_port
     from hw_core.robot.model import RobotModel
-    from hw_core.runtime import LoopTimer
+    from hw_core.runtime import LoopTimer, freeze_heap
     from hw_core.transport import Transport
     from schemas import Heartbeat, JointState
 
@@ -152,6 +153,7 @@ def leader_loop(emulator: str, rate_hz: float, duration_s: float, publish_hz: fl
             wire = np.zeros(8)
             control.start(mono_s())
             gate.on_enabled(mono_s())
+            freeze_heap()  # as ProcessRuntime.loop does before arm_can's first cycle
             timer = LoopTimer(rate_hz)
             spent = dict.fromkeys(PHASES, 0.0)
             stamps, last_beat, fault = [], 0.0, ""
