@@ -109,6 +109,7 @@ def run_arm(rt: ProcessRuntime, role: str, cfg, arm, model, device) -> None:
                     motors.clear_errors()
                 motors.enable()
                 q, dq, tau = motors.state_arrays()
+                now, now_wall_ns = mono_s(), stamp_ns()  # enabling takes a while: this cycle starts now
             except MotorFault as exc:
                 faulted_before = True
                 on_fault(rt, gate, role, exc)
