@@ -10,6 +10,10 @@ A message is a frozen dataclass whose fields are annotated with a spec:
 Construction validates and normalises (lists and arrays become tuples of floats), so an
 invalid message cannot exist in memory, and decoding raises `SchemaError` on anything that
 is not exactly a valid message of the expected type.
+
+Decoding and encoding run compiled (msgspec, a Struct per type built from the same specs,
+`Spec.wire_type`); `from_wire` is the reference every refusal goes through, so what a
+message says when it is refused is said once, here in Python.
 """
 
 from __future__ import annotations
