@@ -156,7 +156,7 @@ class Publisher:
 
     def __init__(self, transport: "Transport", topic: Topic):
         self.topic = topic
-        self._source = Header(source=transport.source).source  # checked once: every header carries it
+        self._source = Header.SPECS["source"].check("header.source", transport.source)  # once: every header carries it
         self._seq = 0
         self._transport = transport
         lossless = topic.qos is QoS.LOSSLESS

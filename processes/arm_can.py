@@ -133,7 +133,7 @@ def run_arm(rt: ProcessRuntime, role: str, cfg, arm, model, device) -> None:
                 cmd = torque_sub.latest()
                 if cmd is not None:
                     control.on_torque_command(cmd.tau, cmd.header.stamp_ns, cmd.feedback_on, now, cmd.step)
-                wire, _ = control.compute(now, now_wall_ns, q, dq)
+                wire, _ = control.compute(now, stamp_ns(), q, dq)
                 motors.send_torques(wire)
                 own = ("ok", control.reason)
             else:

@@ -284,6 +284,7 @@ class Message:
     SCHEMA: ClassVar[str]
     VERSION: ClassVar[int]
     FIELDS: ClassVar[dict[str, Spec]]
+    WIRE_DECODER: ClassVar[Any]  # the compiled decoder of its wire form (None: the reference only)
     header: Header
 
     def __post_init__(self):
@@ -309,13 +310,10 @@ class Message:
         A valid message takes the compiled path (`_wire_decoder`, ~3 × faster: decoding is
         most of a hop's own cost); anything it refuses goes through `from_wire`, the
         reference, which says what is wrong (or, where the compiled path is stricter, accepts)."""
-        decoder = _WIRE_DECODERS.get(cls)
-        if decoder is None:
-            decoder = _WIRE_DECODERS[cls] = _wire_decoder(cls)
-        if decoder is not False and isinstance(payload, (bytes, bytearray, memoryview)) \
+        if cls.WIRE_DECODER is not None and isinstance(payload, (bytes, bytearray, memoryview)) \
                 and len(payload) <= MAX_PAYLOAD_BYTES + 4096:
             try:
-                wire = decoder.decode(payload)
+                wire = cls.WIRE_DECODER.decode(payload)
             except Exception:  # msgspec's own errors, and e.g. UnicodeDecodeError on a bad key
                 pass
             else:
@@ -395,18 +393,18 @@ def from_wire(cls: type, obj: Any):
 # Each message type's wire form as a msgspec Struct, built from its field specs
 # (`Spec.wire_type`): msgspec checks types, ranges and lengths in C. It accepts exactly what
 # `from_wire` accepts, or less (tests/test_schemas.py holds the two to that).
-_WIRE_DECODERS: dict[type, Any] = {}
 _ENCODER = msgspec.msgpack.Encoder()
 _WIRE_HEADER_FIELD = "wire_header_"  # the Struct's name for "_h" (no message field is so named)
 
 
 def _wire_decoder(cls: type):
-    """A msgspec decoder of `cls`'s wire form, or False where a spec has no wire type."""
+    """A msgspec decoder of `cls`'s wire form, or None where a spec has no wire type (made
+    once per type, by `message`)."""
     fields = []
     for name, spec in cls.FIELDS.items():
         wire_type = spec.wire_type()
         if wire_type is None or name == _WIRE_HEADER_FIELD:
-            return False
+            return None
         fields.append((name, wire_type))
     header = tuple[typing.Literal[cls.SCHEMA], typing.Literal[cls.VERSION],
                    Header.SPECS["seq"].wire_type(), Header.SPECS["source"].wire_type(),
@@ -460,6 +458,7 @@ def message(schema: str, version: int):
                 raise TypeError(f"{cls.__name__}.{f.name} needs exactly one Spec annotation")
             specs[f.name] = meta[0]
         cls.SCHEMA, cls.VERSION, cls.FIELDS = schema, version, specs
+        cls.WIRE_DECODER = _wire_decoder(cls)
         if schema in REGISTRY:
             raise TypeError(f"schema {schema} defined twice")
         REGISTRY[schema] = cls

@@ -224,9 +224,9 @@ def test_an_episode_name_cannot_smuggle_a_path(name):
 # The compiled decode path (schemas/base.py `_wire_decoder`) must accept nothing the
 # reference (`from_wire`) refuses, and decode what it accepts to the same message.
 def _compiled(cls, payload):
-    from schemas.base import _from_decoded, _wire_decoder
+    from schemas.base import _from_decoded
     try:
-        return _from_decoded(cls, _wire_decoder(cls).decode(payload))
+        return _from_decoded(cls, cls.WIRE_DECODER.decode(payload))
     except Exception:  # refused (msgspec's errors, a bad key's UnicodeDecodeError, …)
         return None
 
@@ -240,8 +240,7 @@ def _reference(cls, payload):
 
 
 def test_every_message_type_has_a_compiled_decoder():
-    from schemas.base import _wire_decoder
-    assert [c.__name__ for c in ALL_TYPES if _wire_decoder(c) is False] == []
+    assert [c.__name__ for c in ALL_TYPES if c.WIRE_DECODER is None] == []
 
 
 @pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda c: c.__name__)

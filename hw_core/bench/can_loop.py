@@ -170,9 +170,9 @@ def leader_loop(emulator: str, rate_hz: float, duration_s: float, publish_hz: fl
                 status_sub.latest()
                 torque_sub.latest()
                 control.on_status("RUN", True, now)
-                control.on_torque_command(feedback, now_wall_ns, True, now, cycle.index)
+                control.on_torque_command(feedback, stamp_ns(), True, now, cycle.index)
                 t1 = time.perf_counter()
-                wire, _ = control.compute(now, now_wall_ns, q, dq)
+                wire, _ = control.compute(now, stamp_ns(), q, dq)
                 t2 = time.perf_counter()
                 timed.start_cycle()
                 try:
