@@ -92,8 +92,8 @@ def test_training_path_goes_through_the_latent_and_inference_uses_z_zero():
     a, b = policy.predict(image, q, tau), policy.predict(image, q, tau)
     assert torch.equal(a, b)
     with torch.no_grad():
-        by_hand = policy.denorm_q(policy.decode(image, policy.norm_q(q), (tau - policy.tau_mean) / policy.tau_std,
-                                                torch.zeros(3, cfg.latent_dim)))
+        by_hand = policy.chunk_rad(q, policy.decode(image, policy.norm_q(q), (tau - policy.tau_mean) / policy.tau_std,
+                                                    torch.zeros(3, cfg.latent_dim)))
     assert torch.allclose(a, by_hand)
 
 
@@ -109,6 +109,55 @@ def test_padded_chunk_entries_do_not_count():
     policy.latent.eval()
     _, b = policy.loss(image, q, tau, changed, pad)
     assert a["l1"] == pytest.approx(b["l1"], rel=1e-6)
+
+
+def test_delta_targets_are_offsets_from_q_and_chunk_rad_inverts_them():
+    cfg = tiny()
+    assert cfg.action_mode == "delta"
+    policy = ACTPolicy(cfg)
+    image, q, tau, actions, pad = batch(cfg)
+    mean, std = torch.randn(cfg.chunk, 8) * 0.01, torch.rand(cfg.chunk, 8) * 0.05 + 0.01
+    policy.set_normalisation(np.zeros(8), np.ones(8), np.zeros(8), np.ones(8), mean, std)
+    target = policy.target_n(q, actions)
+    torch.testing.assert_close(target, (actions - q[:, None] - mean) / std)
+    torch.testing.assert_close(policy.chunk_rad(q, target), actions)
+    # The same head output means the same motion from wherever the arm is: the chunk moves with q.
+    out = torch.zeros(1, cfg.chunk, 8)
+    torch.testing.assert_close(policy.chunk_rad(q[:1] + 0.3, out) - policy.chunk_rad(q[:1], out),
+                               torch.full((1, cfg.chunk, 8), 0.3))
+    # An absolute policy's target is the chunk normalised like q, whatever q is.
+    absolute = ACTPolicy(tiny(action_mode="absolute"))
+    torch.testing.assert_close(absolute.target_n(q, actions), absolute.target_n(q + 1.0, actions))
+    assert not hasattr(absolute, "delta_std")
+    with pytest.raises(Exception, match="action_mode"):
+        tiny(action_mode="velocity")
+
+
+def test_the_offset_normalisation_is_per_chunk_step_over_real_entries():
+    ep = synthetic_episodes(1, steps=8)[0]
+    samples = ChunkSamples([ep], chunk=4)
+    norm = samples.normalisation()
+    assert norm["delta_mean"].shape == norm["delta_std"].shape == (4, 8)
+    # Step i of the chunk: the offset of the command i + 1 steps ahead, padding left out.
+    first = np.stack([ep.actions[j + 1] - ep.q[j] for j in range(7)])
+    np.testing.assert_allclose(norm["delta_mean"][0], first.mean(0), rtol=1e-5, atol=1e-7)
+    last = np.stack([ep.actions[j + 4] - ep.q[j] for j in range(4)])
+    np.testing.assert_allclose(norm["delta_std"][3], last.std(0), rtol=1e-4, atol=1e-7)
+    assert np.all(np.abs(norm["delta_mean"][3]) > np.abs(norm["delta_mean"][0]))   # further ahead, further away
+
+
+def test_a_policy_saved_before_action_modes_loads_as_absolute(tmp_path):
+    from hw_core.policy.checkpoint import save_checkpoint
+
+    old = ACTPolicy(tiny(action_mode="absolute"))
+    path = save_checkpoint(tmp_path / "old.pt", old, step=3)
+    blob = torch.load(path, weights_only=True)
+    del blob["config"]["action_mode"], blob["config"]["min_delta_std"]       # as written before they existed
+    torch.save(blob, path)
+    policy, _ = load_policy(path)
+    assert policy.cfg.action_mode == "absolute"
+    image, q, tau, _, _ = batch(old.cfg)
+    torch.testing.assert_close(policy.predict(image, q, tau), old.eval().predict(image, q, tau))
 
 
 # ----------------------------------------------------------------------------- temporal ensembling

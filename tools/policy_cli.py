@@ -35,8 +35,8 @@ def cmd_train_policy(args) -> int:
     from hw_core.policy.data import PolicyDataError
     from hw_core.policy.train import PolicyTrainingError, train_policy
 
-    if args.resume and (args.image_only or args.config):
-        return _error(prog, "--image-only and --config come from the checkpoint on --resume")
+    if args.resume and (args.image_only or args.config or args.action_mode):
+        return _error(prog, "--image-only, --config and --action-mode come from the checkpoint on --resume")
     train_cfg = TrainConfig()
     for key in ("steps", "batch_size", "lr", "checkpoint_every"):
         if getattr(args, key) is not None:
@@ -48,7 +48,8 @@ def cmd_train_policy(args) -> int:
 
         torch.set_num_threads(max(1, args.threads))
     try:
-        cfg = None if args.resume else get_policy_config(args.config or "small", image_only=args.image_only)
+        cfg = None if args.resume else get_policy_config(args.config or "small", image_only=args.image_only,
+                                                        action_mode=args.action_mode or "delta")
         out = args.out or Path("runs/policy") / ((cfg.name if cfg else "resumed") + ("_image_only" if args.image_only else ""))
         path = train_policy(args.data, out, cfg, train_cfg, resume=args.resume, device=args.device,
                             label=args.label, log=lambda m: print(m, file=sys.stderr, flush=True))
@@ -120,6 +121,9 @@ def build_train_parser() -> argparse.ArgumentParser:
     p.add_argument("--image-only", action="store_true", help="the image-only variant: no torque input")
     p.add_argument("--device", default="cpu", help="cpu (default), cuda, cuda:N or auto")
     p.add_argument("--config", choices=("small", "tiny"), help="model size (default small)")
+    p.add_argument("--action-mode", choices=("delta", "absolute"),
+                   help="what the policy predicts: each command's offset from the command in force (delta, "
+                        "the default) or the commands themselves (absolute, the first shipped policies')")
     p.add_argument("--batch-size", type=int, metavar="B")
     p.add_argument("--lr", type=float, metavar="LR")
     p.add_argument("--checkpoint-every", type=int, metavar="N")

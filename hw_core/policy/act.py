@@ -6,8 +6,10 @@
     z (B, latent)   ─ Linear ─────────────→ 1 token ┘   (τ's token is absent when image_only)
     k learned queries ─ transformer decoder (cross-attends to memory) ─ Linear ─→ (B, k, 8)
 
-The output is the normalised chunk of commanded joint positions (the same mean/std as q);
-`predict` returns it in rad. z comes from the CVAE encoder (latent.py) over the true chunk in
+The output is the normalised chunk (`target_n`): with action_mode "delta" (the default) each
+command's offset from q, normalised per chunk step and joint by the training set's offsets
+(delta_mean, delta_std: (k, 8)); with "absolute" the commands themselves, normalised like q.
+`predict` returns the commands in rad (`chunk_rad`). z comes from the CVAE encoder (latent.py) over the true chunk in
 training and is 0 at inference. The loss is ACT's: L1 over the chunk's real (not padded)
 entries + kl_weight · KL.
 """
@@ -55,19 +57,36 @@ class ACTPolicy(nn.Module):
             self.register_buffer(name, torch.zeros(N_JOINTS))
         for name in ("q_std", "tau_std"):
             self.register_buffer(name, torch.ones(N_JOINTS))
+        if cfg.action_mode == "delta":
+            self.register_buffer("delta_mean", torch.zeros(cfg.chunk, N_JOINTS))
+            self.register_buffer("delta_std", torch.ones(cfg.chunk, N_JOINTS))
 
     # ------------------------------------------------------------------ normalisation
-    def set_normalisation(self, q_mean, q_std, tau_mean, tau_std) -> None:
+    def set_normalisation(self, q_mean, q_std, tau_mean, tau_std, delta_mean=None, delta_std=None) -> None:
+        """Per joint (8,) for q and τ; per chunk step and joint (k, 8) for the offsets (delta mode;
+        left at 0 / 1 when not given)."""
         cfg = self.cfg
         self.q_mean.copy_(torch.as_tensor(q_mean, dtype=torch.float32))
         self.q_std.copy_(torch.as_tensor(q_std, dtype=torch.float32).clamp_min(cfg.min_q_std))
         self.tau_mean.copy_(torch.as_tensor(tau_mean, dtype=torch.float32))
         self.tau_std.copy_(torch.as_tensor(tau_std, dtype=torch.float32).clamp_min(cfg.min_tau_std))
+        if cfg.action_mode == "delta" and delta_mean is not None:
+            self.delta_mean.copy_(torch.as_tensor(delta_mean, dtype=torch.float32))
+            self.delta_std.copy_(torch.as_tensor(delta_std, dtype=torch.float32).clamp_min(cfg.min_delta_std))
 
     def norm_q(self, q: torch.Tensor) -> torch.Tensor:
         return (q - self.q_mean) / self.q_std
 
-    def denorm_q(self, x: torch.Tensor) -> torch.Tensor:
+    def target_n(self, q: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """q (B, 8), the chunk (B, k, 8) in rad → what the head is trained to output (B, k, 8)."""
+        if self.cfg.action_mode == "delta":
+            return (actions - q[:, None] - self.delta_mean) / self.delta_std
+        return self.norm_q(actions)
+
+    def chunk_rad(self, q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """The inverse of target_n: the head's output (B, k, 8) → the commands in rad."""
+        if self.cfg.action_mode == "delta":
+            return q[:, None] + x * self.delta_std + self.delta_mean
         return x * self.q_std + self.q_mean
 
     # ------------------------------------------------------------------ the network
@@ -88,14 +107,14 @@ class ACTPolicy(nn.Module):
         if actions is None:
             z = torch.zeros(q.shape[0], self.cfg.latent_dim, device=q.device)
             return self.decode(image, q_n, tau_n, z), None, None
-        mu, logvar = self.latent(q_n, self.norm_q(actions), pad)
+        mu, logvar = self.latent(q_n, self.target_n(q, actions), pad)
         return self.decode(image, q_n, tau_n, sample_latent(mu, logvar)), mu, logvar
 
     def loss(self, image, q, tau, actions, pad) -> tuple[torch.Tensor, dict[str, float]]:
-        """ACT's loss: L1 over the real entries of the normalised chunk + kl_weight · KL."""
+        """ACT's loss: L1 over the real entries of the normalised chunk (target_n) + kl_weight · KL."""
         pred, mu, logvar = self(image, q, tau, actions, pad)
         real = (~pad).unsqueeze(-1).float()                                     # (B, k, 1)
-        l1 = ((pred - self.norm_q(actions)).abs() * real).sum() / (real.sum() * N_JOINTS).clamp_min(1.0)
+        l1 = ((pred - self.target_n(q, actions)).abs() * real).sum() / (real.sum() * N_JOINTS).clamp_min(1.0)
         kl = kl_divergence(mu, logvar)
         total = l1 + self.cfg.kl_weight * kl
         return total, {"loss": float(total.detach()), "l1": float(l1.detach()), "kl": float(kl.detach())}
@@ -104,7 +123,7 @@ class ACTPolicy(nn.Module):
     def predict(self, image, q, tau) -> torch.Tensor:
         """(B, 3, S, S), (B, 8), (B, 8) → the chunk (B, k, 8) in rad, z = 0."""
         pred, _, _ = self(image, q, tau)
-        return self.denorm_q(pred)
+        return self.chunk_rad(q, pred)
 
     @property
     def parameter_count(self) -> int:

@@ -77,7 +77,7 @@ def ship_policy(checkpoint: Path | str, out: Path | str) -> Path:
         raise PolicyFileError(f"{out}: shipping a policy over its own training checkpoint would drop the "
                               f"optimiser a --resume needs: ship it to another file")
     blob = read_checkpoint(checkpoint)
-    buffers = {"q_mean", "q_std", "tau_mean", "tau_std"}
+    buffers = {"q_mean", "q_std", "tau_mean", "tau_std", "delta_mean", "delta_std"}
     blob["model"] = {k: v.half() if v.is_floating_point() and k not in buffers else v
                      for k, v in blob["model"].items()}
     for key in ("optimizer", "rng"):

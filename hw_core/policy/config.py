@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 
 N_JOINTS = 8  # joint1 … joint7, gripper
+ACTION_MODES = ("delta", "absolute")
 
 
 class PolicyConfigError(ValueError):
@@ -22,6 +23,11 @@ class PolicyConfig:
     image_size: int = 64                  # frames are resized to image_size × image_size (BGR)
     image_only: bool = False              # True: the torques are not an input (the image-only variant)
     chunk: int = 10                       # k: future commanded positions per prediction (1 s at 10 Hz)
+    # What the head predicts: "delta", each of the k commands as its offset from the command in
+    # force (q), normalised per chunk step and joint by the training set's offsets; "absolute",
+    # the commands themselves, normalised like q. Absolute targets let a policy score well by
+    # copying q (a 10 Hz step moves a few hundredths of q's spread), so it learns to stay.
+    action_mode: str = "delta"
     # Image encoder: stride-2 conv blocks, then pooled to a token_grid × token_grid map of tokens.
     conv_channels: list[int] = field(default_factory=lambda: [16, 32, 64])
     token_grid: int = 4
@@ -41,6 +47,7 @@ class PolicyConfig:
     # Normalisation floors (an idle gripper must not blow up its normalised error).
     min_q_std: float = 0.01               # rad
     min_tau_std: float = 0.05             # N·m
+    min_delta_std: float = 0.002          # rad: a joint that never moves in the chunk
 
     def validate(self) -> None:
         def bad(why):
@@ -53,6 +60,8 @@ class PolicyConfig:
             bad("d_model must be divisible by n_heads")
         if self.chunk < 1 or self.latent_dim < 1:
             bad("chunk and latent_dim must be ≥ 1")
+        if self.action_mode not in ACTION_MODES:
+            bad(f"action_mode must be one of {', '.join(ACTION_MODES)}, not {self.action_mode!r}")
         if self.kl_weight < 0 or self.ensemble_m < 0:
             bad("kl_weight and ensemble_m must be ≥ 0")
 
@@ -65,7 +74,8 @@ class PolicyConfig:
         unknown = set(data) - known
         if unknown:
             raise PolicyConfigError(f"unknown policy config keys: {', '.join(sorted(unknown))}")
-        cfg = cls(**data)
+        # A policy saved before action_mode existed predicted absolute commands.
+        cfg = cls(**{"action_mode": "absolute", **data})
         cfg.validate()
         return cfg
 

@@ -26,6 +26,7 @@ A sample is step j with its target chunk action[j+1 … j+k]; entries past the e
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -173,6 +174,12 @@ class ChunkSamples:
         return len(self.q)
 
     def normalisation(self) -> dict[str, np.ndarray]:
-        """Per-joint mean / std of q (shared by the actions) and of τ."""
+        """Per-joint mean / std of q and of τ (8,); of the chunk's offsets from q, per chunk step
+        and joint (k, 8), over the real (not padded) entries."""
+        delta = np.where(self.pad[..., None], np.nan, self.chunks - self.q[:, None])
+        with warnings.catch_warnings():           # a chunk step padded in every sample: nan, then 0 / 1
+            warnings.simplefilter("ignore", RuntimeWarning)
+            delta_mean, delta_std = np.nanmean(delta, 0), np.nanstd(delta, 0)
         return {"q_mean": self.q.mean(0), "q_std": self.q.std(0),
-                "tau_mean": self.tau.mean(0), "tau_std": self.tau.std(0)}
+                "tau_mean": self.tau.mean(0), "tau_std": self.tau.std(0),
+                "delta_mean": np.nan_to_num(delta_mean), "delta_std": np.nan_to_num(delta_std, nan=1.0)}

@@ -64,7 +64,7 @@ def validation_l1(policy: ACTPolicy, samples: ChunkSamples, batches: int, batch_
         image, q, tau, chunks, pad = _batch(samples, idx, device)
         pred, _, _ = policy(image, q, tau)
         real = (~pad).unsqueeze(-1).float()
-        total += float(((pred - policy.norm_q(chunks)).abs() * real).sum())
+        total += float(((pred - policy.target_n(q, chunks)).abs() * real).sum())
         count += float(real.sum()) * chunks.shape[-1]
     policy.train()
     return total / max(count, 1.0)
