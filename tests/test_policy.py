@@ -146,6 +146,21 @@ def test_the_offset_normalisation_is_per_chunk_step_over_real_entries():
     assert np.all(np.abs(norm["delta_mean"][3]) > np.abs(norm["delta_mean"][0]))   # further ahead, further away
 
 
+def test_a_joint_that_never_moves_in_the_data_gets_the_floor_std():
+    """wipe's gripper is constant in the demonstrations: a world whose gripper sits 0.013 rad
+    away must not be several stds out of the data (it kept the first delta policy off the board)."""
+    ep = synthetic_episodes(1, steps=12)[0]
+    ep.q[:, 7] = ep.actions[:, 7] = -0.29
+    ep.tau[:, 7] = 0.35
+    cfg = tiny()
+    policy = ACTPolicy(cfg)
+    policy.set_normalisation(**ChunkSamples([ep], cfg.chunk).normalisation())
+    assert float(policy.q_std[7]) == pytest.approx(cfg.min_q_std) and cfg.min_q_std >= 0.05
+    assert float(policy.tau_std[7]) == pytest.approx(cfg.min_tau_std) and cfg.min_tau_std >= 0.2
+    shifted = policy.norm_q(torch.tensor([[0.0] * 7 + [-0.277]])) - policy.norm_q(torch.tensor([[0.0] * 7 + [-0.29]]))
+    assert abs(float(shifted[0, 7])) < 0.3
+
+
 def test_a_policy_saved_before_action_modes_loads_as_absolute(tmp_path):
     from hw_core.policy.checkpoint import save_checkpoint
 

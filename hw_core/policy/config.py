@@ -44,9 +44,12 @@ class PolicyConfig:
     kl_weight: float = 10.0               # ACT's β
     # Temporal ensembling at inference: w_i = exp(-m·i), i = 0 the oldest prediction (ACT's rule).
     ensemble_m: float = 0.01
-    # Normalisation floors (an idle gripper must not blow up its normalised error).
-    min_q_std: float = 0.01               # rad
-    min_tau_std: float = 0.05             # N·m
+    # Normalisation floors. A joint that hardly moves in the demonstrations (wipe's gripper)
+    # must not make a small difference in the world count as several of its stds: at 0.01 rad,
+    # a trial whose gripper started 0.013 rad from the demonstrations' kept the wipe policy off
+    # the board (docs/policies.md).
+    min_q_std: float = 0.05               # rad
+    min_tau_std: float = 0.2              # N·m
     min_delta_std: float = 0.002          # rad: a joint that never moves in the chunk
 
     def validate(self) -> None:
