@@ -24,9 +24,10 @@ class PolicyConfig:
     image_only: bool = False              # True: the torques are not an input (the image-only variant)
     chunk: int = 10                       # k: future commanded positions per prediction (1 s at 10 Hz)
     # What the head predicts: "delta", each of the k commands as its offset from the command in
-    # force (q), normalised per chunk step and joint by the training set's offsets; "absolute",
-    # the commands themselves, normalised like q. Absolute targets let a policy score well by
-    # copying q (a 10 Hz step moves a few hundredths of q's spread), so it learns to stay.
+    # force (q), normalised per chunk step and joint by the training set's offsets (the same
+    # output moves the arm the same way from wherever it is); "absolute", the commands
+    # themselves, normalised like q. On wipe's physics demonstrations the two scored alike
+    # (docs/policies.md).
     action_mode: str = "delta"
     # Image encoder: stride-2 conv blocks, then pooled to a token_grid × token_grid map of tokens.
     conv_channels: list[int] = field(default_factory=lambda: [16, 32, 64])
