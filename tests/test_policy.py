@@ -161,6 +161,20 @@ def test_a_joint_that_never_moves_in_the_data_gets_the_floor_std():
     assert abs(float(shifted[0, 7])) < 0.3
 
 
+def test_shifted_frames_move_each_sample_within_the_bound():
+    from hw_core.policy.train import shift_frames
+
+    image = torch.zeros(16, 3, 16, 16)
+    image[:, :, 8, 8] = 1.0                                   # one bright pixel at the centre
+    gen = torch.Generator().manual_seed(0)
+    moved = shift_frames(image, 2, gen)
+    assert moved.shape == image.shape
+    where = [tuple(int(v) for v in torch.nonzero(m[0])[0]) for m in moved]
+    assert all(abs(y - 8) <= 2 and abs(x - 8) <= 2 for y, x in where)
+    assert len(set(where)) > 1                                # each sample its own shift
+    assert shift_frames(image, 0, gen) is image
+
+
 def test_a_policy_saved_before_action_modes_loads_as_absolute(tmp_path):
     from hw_core.policy.checkpoint import save_checkpoint
 

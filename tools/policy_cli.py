@@ -35,10 +35,12 @@ def cmd_train_policy(args) -> int:
     from hw_core.policy.data import PolicyDataError
     from hw_core.policy.train import PolicyTrainingError, train_policy
 
-    if args.resume and (args.image_only or args.config or args.action_mode):
-        return _error(prog, "--image-only, --config and --action-mode come from the checkpoint on --resume")
+    if args.resume and (args.image_only or args.config or args.action_mode or args.shift_px is not None):
+        return _error(prog, "--image-only, --config, --action-mode and --shift-px come from the checkpoint on --resume")
+    if args.shift_px is not None and not 0 <= args.shift_px <= 8:
+        return _error(prog, f"--shift-px must be within [0, 8] pixels, not {args.shift_px}")
     train_cfg = TrainConfig()
-    for key in ("steps", "batch_size", "lr", "checkpoint_every"):
+    for key in ("steps", "batch_size", "lr", "checkpoint_every", "shift_px"):
         if getattr(args, key) is not None:
             setattr(train_cfg, key, getattr(args, key))
     if train_cfg.steps < 1 or train_cfg.batch_size < 1 or train_cfg.checkpoint_every < 1:
@@ -127,6 +129,8 @@ def build_train_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, metavar="B")
     p.add_argument("--lr", type=float, metavar="LR")
     p.add_argument("--checkpoint-every", type=int, metavar="N")
+    p.add_argument("--shift-px", type=int, metavar="P", help="shift each training frame by up to P pixels each "
+                                                            "way (augmentation; default 0: none)")
     p.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's own)")
     p.add_argument("--ship", type=Path, metavar="FILE", help="also write a copy to ship (no optimiser state, "
                                                              "float16 weights), e.g. models/policies/<task>/policy.pt")
@@ -184,7 +188,7 @@ def cmd_train_judge(args) -> int:
     if args.resume and args.config:
         return _error(prog, "--config comes from the checkpoint on --resume")
     train_cfg = JudgeTrainConfig()
-    for key in ("steps", "batch_size", "lr", "checkpoint_every"):
+    for key in ("steps", "batch_size", "lr", "checkpoint_every", "shift_px"):
         if getattr(args, key) is not None:
             setattr(train_cfg, key, getattr(args, key))
     if train_cfg.steps < 1 or train_cfg.batch_size < 2 or train_cfg.checkpoint_every < 1 or args.episodes < 2:
@@ -279,6 +283,8 @@ def build_train_judge_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, metavar="B")
     p.add_argument("--lr", type=float, metavar="LR")
     p.add_argument("--checkpoint-every", type=int, metavar="N")
+    p.add_argument("--shift-px", type=int, metavar="P", help="shift each training frame by up to P pixels each "
+                                                            "way (augmentation; default 0: none)")
     p.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's own)")
     p.add_argument("--cache", type=Path, default=Path("runs/judge/frames"), metavar="DIR",
                    help="where the generated frames are kept (default runs/judge/frames)")

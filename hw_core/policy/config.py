@@ -100,6 +100,10 @@ class TrainConfig:
     # A person waits at home before moving; from the same frame and pose ACT cannot tell when,
     # and learns to stay. 0 keeps every step.
     idle_start_rad: float = 0.05
+    # Training frames shifted by up to this many pixels each way (edges repeated), a new shift
+    # per sample and step: 50 demonstrations are few frames for an encoder trained from scratch.
+    # 0: none (the policies shipped so far).
+    shift_px: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -34,6 +34,17 @@ def _batch(samples: ChunkSamples, idx: np.ndarray, device) -> tuple[torch.Tensor
             torch.from_numpy(samples.chunks[idx]).to(device), torch.from_numpy(samples.pad[idx]).to(device))
 
 
+def shift_frames(image: torch.Tensor, shift_px: int, gen: torch.Generator) -> torch.Tensor:
+    """(B, 3, S, S) → the same frames, each moved by its own random (dx, dy) in [-shift_px,
+    shift_px], the edges repeated into the uncovered border."""
+    if shift_px <= 0:
+        return image
+    b, _, s, _ = image.shape
+    padded = torch.nn.functional.pad(image, (shift_px,) * 4, mode="replicate")
+    offsets = torch.randint(0, 2 * shift_px + 1, (b, 2), generator=gen)
+    return torch.stack([padded[i, :, y:y + s, x:x + s] for i, (x, y) in enumerate(offsets.tolist())])
+
+
 def split_episodes(episodes: list[PolicyEpisode], val_fraction: float) -> tuple[list, list]:
     from hw_core.model.dataset import split_names
 
@@ -151,7 +162,8 @@ def train_policy(data_dir: Path | str, out_dir: Path | str, cfg: PolicyConfig | 
     running = {}
     while step < train_cfg.steps:
         idx = torch.randint(len(train_set), (min(train_cfg.batch_size, len(train_set)),), generator=gen).numpy()
-        loss, parts = policy.loss(*_batch(train_set, idx, dev))
+        image, q, tau, chunks, pad = _batch(train_set, idx, dev)
+        loss, parts = policy.loss(shift_frames(image, train_cfg.shift_px, gen), q, tau, chunks, pad)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), train_cfg.grad_clip)
