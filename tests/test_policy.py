@@ -399,13 +399,21 @@ def test_the_cli_trains_with_a_progress_bar_and_resumes(tmp_path):
     write_play_episode(data / "b.mcap")
     base = [sys.executable, "-m", "tools.cli", "train", "policy", "--data", str(data), "--out", str(tmp_path / "p"),
             "--batch-size", "4"]
-    out = subprocess.run(base + ["--steps", "3", "--config", "tiny"], cwd=REPO, capture_output=True, text=True,
-                         timeout=240)
+    out = subprocess.run(base + ["--steps", "3", "--config", "tiny", "--shift-px", "2", "--action-mode", "absolute"],
+                         cwd=REPO, capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, out.stderr
     assert "3/3" in out.stderr and "saved" in out.stderr
+    blob = read_checkpoint(tmp_path / "p" / "policy.pt")
+    assert blob["train"]["shift_px"] == 2 and blob["config"]["action_mode"] == "absolute"
+    out = subprocess.run(base + ["--steps", "3", "--shift-px", "20"], cwd=REPO, capture_output=True, text=True,
+                         timeout=240)
+    assert out.returncode == 2 and "--shift-px" in out.stderr
     out = subprocess.run(base + ["--steps", "5", "--resume", str(tmp_path / "p" / "policy.pt"), "--image-only"],
                          cwd=REPO, capture_output=True, text=True, timeout=240)
     assert out.returncode == 2 and "--image-only" in out.stderr          # the variant is the checkpoint's
+    out = subprocess.run(base + ["--steps", "5", "--resume", str(tmp_path / "p" / "policy.pt"), "--shift-px", "1"],
+                         cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert out.returncode == 2 and "--shift-px" in out.stderr
     out = subprocess.run(base + ["--steps", "5", "--resume", str(tmp_path / "p" / "policy.pt")],
                          cwd=REPO, capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, out.stderr

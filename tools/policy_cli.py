@@ -2,6 +2,7 @@
 
     hapticworld train policy --data DIR --out DIR [--steps N] [--resume CKPT] [--image-only] [--device D]
                              [--config small|tiny] [--batch-size B] [--lr LR] [--label any|success]
+                             [--action-mode delta|absolute] [--shift-px P]
     hapticworld eval policy [--policy CKPT] --world physics|learned --task T [--trials 20] [--seed S] [--json]
                             [--model M.pt] [--judge J.pt]
     hapticworld train judge --task T [--out DIR] [--seed S] [--episodes N] [--steps N] [--resume CKPT]
