@@ -189,7 +189,7 @@ def cmd_train_judge(args) -> int:
     if args.resume and args.config:
         return _error(prog, "--config comes from the checkpoint on --resume")
     train_cfg = JudgeTrainConfig()
-    for key in ("steps", "batch_size", "lr", "checkpoint_every", "shift_px"):
+    for key in ("steps", "batch_size", "lr", "checkpoint_every"):
         if getattr(args, key) is not None:
             setattr(train_cfg, key, getattr(args, key))
     if train_cfg.steps < 1 or train_cfg.batch_size < 2 or train_cfg.checkpoint_every < 1 or args.episodes < 2:
@@ -284,8 +284,6 @@ def build_train_judge_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, metavar="B")
     p.add_argument("--lr", type=float, metavar="LR")
     p.add_argument("--checkpoint-every", type=int, metavar="N")
-    p.add_argument("--shift-px", type=int, metavar="P", help="shift each training frame by up to P pixels each "
-                                                            "way (augmentation; default 0: none)")
     p.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's own)")
     p.add_argument("--cache", type=Path, default=Path("runs/judge/frames"), metavar="DIR",
                    help="where the generated frames are kept (default runs/judge/frames)")
