@@ -51,8 +51,8 @@ def cmd_train_policy(args) -> int:
 
         torch.set_num_threads(max(1, args.threads))
     try:
-        cfg = None if args.resume else get_policy_config(args.config or "small", image_only=args.image_only,
-                                                        action_mode=args.action_mode or "delta")
+        overrides = {"image_only": args.image_only, **({"action_mode": args.action_mode} if args.action_mode else {})}
+        cfg = None if args.resume else get_policy_config(args.config or "small", **overrides)
         out = args.out or Path("runs/policy") / ((cfg.name if cfg else "resumed") + ("_image_only" if args.image_only else ""))
         path = train_policy(args.data, out, cfg, train_cfg, resume=args.resume, device=args.device,
                             label=args.label, log=lambda m: print(m, file=sys.stderr, flush=True))
@@ -114,6 +114,8 @@ def cmd_eval_policy(args) -> int:
 
 
 def build_train_parser() -> argparse.ArgumentParser:
+    from hw_core.policy.config import ACTION_MODES
+
     p = argparse.ArgumentParser(prog="hapticworld train policy",
                                 description="train the ACT policy (docs/policies.md) on a folder of episodes")
     p.add_argument("--data", required=True, type=Path, metavar="DIR",
@@ -124,7 +126,7 @@ def build_train_parser() -> argparse.ArgumentParser:
     p.add_argument("--image-only", action="store_true", help="the image-only variant: no torque input")
     p.add_argument("--device", default="cpu", help="cpu (default), cuda, cuda:N or auto")
     p.add_argument("--config", choices=("small", "tiny"), help="model size (default small)")
-    p.add_argument("--action-mode", choices=("delta", "absolute"),
+    p.add_argument("--action-mode", choices=ACTION_MODES,
                    help="what the policy predicts: each command's offset from the command in force (delta, "
                         "the default) or the commands themselves (absolute, the first shipped policies')")
     p.add_argument("--batch-size", type=int, metavar="B")

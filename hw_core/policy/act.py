@@ -9,8 +9,8 @@
 The output is the normalised chunk (`target_n`): with action_mode "delta" (the default) each
 command's offset from q, normalised per chunk step and joint by the training set's offsets
 (delta_mean, delta_std: (k, 8)); with "absolute" the commands themselves, normalised like q.
-`predict` returns the commands in rad (`chunk_rad`). z comes from the CVAE encoder (latent.py) over the true chunk in
-training and is 0 at inference. The loss is ACT's: L1 over the chunk's real (not padded)
+`predict` returns the commands in rad (`chunk_rad`). z comes from the CVAE encoder (latent.py)
+over the true chunk in training and is 0 at inference. The loss is ACT's: L1 over the chunk's real (not padded)
 entries + kl_weight · KL.
 """
 

@@ -26,8 +26,8 @@ class PolicyConfig:
     # What the head predicts: "delta", each of the k commands as its offset from the command in
     # force (q), normalised per chunk step and joint by the training set's offsets (the same
     # output moves the arm the same way from wherever it is); "absolute", the commands
-    # themselves, normalised like q. On wipe's physics demonstrations the two scored alike
-    # (docs/policies.md).
+    # themselves, normalised like q. On wipe's physics demonstrations delta scored 11/20
+    # development trials against 7/20 (docs/policies.md).
     action_mode: str = "delta"
     # Image encoder: stride-2 conv blocks, then pooled to a token_grid × token_grid map of tokens.
     conv_channels: list[int] = field(default_factory=lambda: [16, 32, 64])
