@@ -24,7 +24,7 @@ from schemas import JOINT_NAMES, N_JOINTS
 PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics", "viewer", "sim_follower", "policy")
 DEVICES = ("emulated", "real")
 EMULATORS = ("in_process", "process")
-HAND_SCRIPTS = ("sine", "press", "pose", "none", "feel_wipe")  # the emulated operator's hand
+HAND_SCRIPTS = ("sine", "press", "pose", "none", "feel_wipe", "feel_microwave")  # the emulated operator's hand
 # Fault drills an emulator in another process can run (the others reach into the emulator).
 PROCESS_EMULATOR_FAULTS = ("none", "wrong_type")
 PREDICTORS = ("replay", "virtual_wall", "physics", "learned")
@@ -98,8 +98,9 @@ class CameraConfig:
 class HandConfig:
     """The emulated operator's hand on an emulated leader (ignored for a real arm)."""
 
-    # sine (sway around home), press (into a joint), pose (to a target), none, or feel_wipe
-    # (hw_core/robot/operators.py: wipes the marks of `scene_episode` by the felt torque)
+    # sine (sway around home), press (into a joint), pose (to a target), none, feel_wipe
+    # (hw_core/robot/operators.py: wipes the marks of `scene_episode` by the felt torque) or
+    # feel_microwave (opens the door of `scene_episode`'s microwave, grasping and pulling by feel)
     script: str = "sine"
     press_joint: str = "joint4"
     press_offset_rad: float = 0.4          # how far past home the hand pushes
@@ -124,6 +125,15 @@ class HandConfig:
     feel_band_n: list[float] = field(default_factory=lambda: [3.0, 7.0])
     planned_depth_m: float = 0.015
     wipe_passes: int = 2
+    # script "feel_microwave" (and scene_episode, press_start_s as above): the felt squeeze on
+    # the trigger [N·m] that says the fingers are on the handle, the felt resistance [N] above
+    # which it waits for the door to give, how far it opens the door [deg].
+    grip_felt_nm: float = 0.45
+    pull_max_n: float = 12.0
+    open_deg: float = 70.0
+    # What the person at the leader is told of [feedback] enabled (with it off, a squeeze not
+    # felt is no sign of a miss). Filled in from [feedback] when the config loads: leave it out.
+    feedback_on: bool | None = None
 
 
 @dataclass
@@ -397,8 +407,11 @@ class TaskConfig:
                 bad(f"[{role}] follow", "must be leader or command")
             if arm.hand.script not in HAND_SCRIPTS:
                 bad(f"[{role}.hand] script", f"{arm.hand.script!r}: must be one of {', '.join(HAND_SCRIPTS)}")
-            if arm.hand.script == "feel_wipe" and role == "leader" and arm.device == "emulated":
-                self._check_feel_wipe(arm.hand, bad)
+            if arm.hand.script in ("feel_wipe", "feel_microwave") and role == "leader" and arm.device == "emulated":
+                self._check_feeling_hand(arm.hand, bad)
+            if arm.hand.feedback_on not in (None, self.feedback.enabled):
+                bad(f"[{role}.hand] feedback_on", "filled in from [feedback] enabled: leave it out")
+            arm.hand.feedback_on = self.feedback.enabled
             for key, pose in (("home", arm.hand.home), ("target", arm.hand.target),
                               ("stiffness", arm.hand.stiffness), ("damping", arm.hand.damping)):
                 if len(pose) not in (0, N_JOINTS):
@@ -465,13 +478,20 @@ class TaskConfig:
     def period_s(self) -> float:
         return 1.0 / self.rig.rate_hz
 
-    def _check_feel_wipe(self, hand: HandConfig, bad) -> None:
+    def _check_feeling_hand(self, hand: HandConfig, bad) -> None:
+        task = hand.script.removeprefix("feel_")
         if not hand.scene_episode:
-            bad("[leader.hand] scene_episode", "script feel_wipe needs the episode whose scene it wipes "
-                                              "(e.g. data/episodes/wipe_context.mcap)")
+            bad("[leader.hand] scene_episode", f"script {hand.script} needs the episode whose scene it acts in "
+                                              f"(e.g. data/episodes/{task}_context.mcap)")
         if not self.resolve(hand.scene_episode).is_file():
             bad("[leader.hand] scene_episode", f"{hand.scene_episode}: no such file (make one with "
-                                              f"`hapticworld sim context --task wipe --seed S --out FILE.mcap`)")
+                                              f"`hapticworld sim context --task {task} --seed S --out FILE.mcap`)")
+        if hand.script == "feel_microwave":
+            if not (hand.grip_felt_nm > 0 and hand.pull_max_n > 0):
+                bad("[leader.hand] grip_felt_nm / pull_max_n", "both must be > 0")
+            if not 45.0 < hand.open_deg <= 95.0:
+                bad("[leader.hand] open_deg", f"{hand.open_deg}: allowed (45, 95] deg (success is 45)")
+            return
         band = hand.feel_band_n
         if len(band) != 2 or not 0 <= band[0] <= hand.feel_target_n <= band[1]:
             bad("[leader.hand] feel_band_n", f"{band}: [low, high] with 0 ≤ low ≤ feel_target_n "

@@ -22,6 +22,7 @@ from hw_core.policy.evaluate import PolicyEvalError, evaluate_policy, trial_seed
 from hw_core.policy.judge import Figures, SuccessJudge, load_judge, save_judge, tiny
 from hw_core.policy.judge_data import DATA_VERSION, JudgeFrames
 from hw_core.policy.judge_train import JudgeTrainConfig, JudgeTrainingError, evaluate_judge, ship, train_judge
+from hw_core.sim.follower import SimWorld
 from tests.rig import REPO
 from tests.test_model_data import micro_config
 
@@ -242,6 +243,23 @@ def test_the_replay_in_physics_is_the_tasks_own_success_of_those_commands(traine
         commands = [start + 0.01 * k for k in range(4)]
         assert world.replay_in_physics(7, commands) is True
         assert resets == [7] and len(stepped) == 4 and np.allclose(stepped[3], commands[3])
+
+
+def test_an_open_door_is_success_and_the_scripted_pull_opens_it():
+    from hw_core.policy.judge_data import RENDER_SIZE, camera_view, open_door, rollout, scenarios_for
+
+    assert set(scenarios_for("microwave")) == {"solve", "pre_opened", "play"}
+    with SimWorld("microwave", image_sizes=(RENDER_SIZE,)) as world:
+        world.reset(7)
+        shut = camera_view(world.render(RENDER_SIZE), 64)
+        open_door(world, np.radians(40.0))
+        assert not world.success()
+        open_door(world, np.radians(60.0))
+        assert world.success()
+        opened = camera_view(world.render(RENDER_SIZE), 64)
+        assert np.abs(shut.astype(int) - opened).max() > 40
+        _, labels, _ = rollout(world, 7, "solve", 32, steps=80)   # the door past 45 deg within 8 s
+        assert not labels[0] and labels.any()
 
 
 def test_erased_marks_are_success_in_the_wipe_world():

@@ -3,7 +3,7 @@
     hapticworld demos list DIR [--json]
     hapticworld demos export DIR --format npz|lerobot --out OUT [--label success|fail|any] [--force]
                              [--kind auto|demos|play]
-    hapticworld demos collect --task wipe --feedback on|off --episodes N --seed S --out DIR [--judge FILE]
+    hapticworld demos collect --task wipe|microwave --feedback on|off --episodes N --seed S --out DIR [--judge FILE]
                               [--world learned|physics]
     hapticworld demos summary DIR [DIR …]      the Q2 table of the collect.jsonl files under DIRs
 
@@ -23,6 +23,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from hw_core.data.demos import FORMATS, DemoError, find_episodes, read_demonstration, summarize
+from hw_core.policy.demo_collection import COLLECT_CONFIGS
 
 
 def register(subparsers) -> None:
@@ -52,7 +53,8 @@ def register(subparsers) -> None:
 
     co = commands.add_parser("collect", help="record demonstrations by the feeling operator through the rig, "
                                              "one episode per seed, judged by the success judge")
-    co.add_argument("--task", required=True, choices=("wipe",), help="the task (its rig: configs/tasks/<task>_demos.toml)")
+    co.add_argument("--task", required=True, choices=tuple(COLLECT_CONFIGS),
+                    help="the task (its rig: configs/tasks/<task>_demos.toml)")
     co.add_argument("--feedback", required=True, choices=("on", "off"), help="haptic feedback during collection")
     co.add_argument("--world", choices=("learned", "physics"), default="learned",
                     help="inside the task's world model (default), or in the MuJoCo scene itself: the "

@@ -85,6 +85,8 @@ def operator_hand(arm: ArmSection) -> OperatorHand | None:
                             ramp_s=hand.press_ramp_s, hold_s=hand.press_hold_s, repeat_s=hand.press_repeat_s)
     elif hand.script == "feel_wipe":
         script = feeling_wipe(hand, home)
+    elif hand.script == "feel_microwave":
+        script = feeling_microwave(hand, home)
     else:
         script = SineScript(home, figures["sine_amplitude"], figures["sine_frequency_hz"])
     return OperatorHand(script, stiffness=list(hand.stiffness) or None, damping=list(hand.damping) or None)
@@ -101,6 +103,19 @@ def feeling_wipe(hand, home):
     feel = PressFeel(target_n=hand.feel_target_n, low_n=hand.feel_band_n[0], high_n=hand.feel_band_n[1],
                      planned_depth_m=hand.planned_depth_m)
     return FeelingWipe(scene, feel, passes=hand.wipe_passes, settle_s=hand.press_start_s)
+
+
+def feeling_microwave(hand, home):
+    """The feeling microwave operator of [leader.hand] (script "feel_microwave"), starting at `home`."""
+    from hw_core.paths import REPO_ROOT
+    from hw_core.robot.operators import FeelingMicrowave, MicrowaveScene, PullFeel
+
+    path = Path(hand.scene_episode).expanduser()
+    scene = MicrowaveScene.from_episode(path if path.is_absolute() else REPO_ROOT / path)
+    scene = MicrowaveScene(home=np.asarray(home, float), hinge=scene.hinge, yaw=scene.yaw)
+    feel = PullFeel(grip_felt_nm=hand.grip_felt_nm, pull_max_n=hand.pull_max_n, open_deg=hand.open_deg)
+    return FeelingMicrowave(scene, feel, settle_s=hand.press_start_s,
+                            feedback_on=hand.feedback_on is not False)
 
 
 def emulated_plant(role: str, arm: ArmSection, mount: str) -> PinocchioArmPlant:

@@ -37,7 +37,7 @@ import numpy as np
 from hw_core.model.seeds import seed_role
 
 # The rig config each task's demonstrations are collected with.
-COLLECT_CONFIGS = {"wipe": "wipe_demos"}
+COLLECT_CONFIGS = {"wipe": "wipe_demos", "microwave": "microwave_demos"}
 EPISODE_CAP_S = 20.0                 # as a policy trial: 200 world steps
 RUN_WAIT_S = 240.0                   # for the rig to reach RUN (a loaded machine starts slowly)
 SETTLE_WAIT_S = 10.0                 # then for the leader to hold the arm at home (ArmSettled)
@@ -176,7 +176,7 @@ class Attempt:
     modes: dict = field(default_factory=dict)   # status samples per mode during the episode
     actions: list = field(default_factory=list, repr=False)  # Prediction.action of each step (not logged)
     source_dir: str = field(default="", repr=False)   # where its collect.jsonl lies (not logged)
-    deepest_mm: float = 0.0          # the pad's deepest point below the board by the leader's pose
+    deepest_mm: float | None = None  # wipe: the pad's deepest point below the board by the leader's pose
     felt_peak_nm: float = 0.0        # the largest felt torque (arm joints, beyond gravity)
     # The same demonstration in physics: its commands (the configurations the model stepped
     # with, Prediction.action) replayed in the seed's scene, judged by the task's success().
@@ -197,13 +197,15 @@ class Attempt:
     def line(self) -> str:
         verdict = "SUCCESS" if self.success else ("fail" if self.valid else "INVALID")
         first = f" first at {self.first_success_s:.1f} s" if self.first_success_s is not None else ""
-        physics = ("-" if self.physics_success is None else
-                   f"{'success' if self.physics_success else 'fail'} ({self.physics_marks_left} marks left)")
+        physics = "-" if self.physics_success is None else "success" if self.physics_success else "fail"
+        if self.physics_marks_left is not None:
+            physics += f" ({self.physics_marks_left} marks left)"
+        deepest = f"deepest {self.deepest_mm:.1f} mm  " if self.deepest_mm is not None else ""
         return (f"seed {self.seed:5d}  {'' if self.world == 'learned' else self.world + '  '}"
                 f"feedback {self.feedback:3s}  judge {verdict:7s}{first}  physics {physics}  "
                 f"p_max {self.p_success_max:.2f} (first frame {self.p_success_first:.2f})  "
                 f"{self.frames} frames  episode {self.episode_s:.1f} s  wall {self.wall_s:.0f} s  "
-                f"deepest {self.deepest_mm:.1f} mm  felt peak {self.felt_peak_nm:.2f} N·m  "
+                f"{deepest}felt peak {self.felt_peak_nm:.2f} N·m  "
                 f"[{self.end_reason}]{'  ' + self.note if self.note else ''}")
 
 
@@ -457,7 +459,7 @@ def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, c
         attempt.p_success_first = float(probabilities[0]) if len(probabilities) else 0.0
         attempt.first_success_s = first_success(probabilities, times, judge.cfg.threshold)
         attempt.success = attempt.first_success_s is not None
-        attempt.deepest_mm = round(1000 * measures.deepest_m, 1)
+        attempt.deepest_mm = round(1000 * measures.deepest_m, 1) if measures.surface_z is not None else None
         attempt.felt_peak_nm = round(measures.felt_peak_nm, 3)
         if not watch.started_at_home:
             attempt.valid, attempt.note = False, "the operator had left home before the episode started"

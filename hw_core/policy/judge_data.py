@@ -10,6 +10,12 @@ are chosen to reach and pass it, and to show many frames just short of it:
 | `pre_erased` | the task's success geometry: at reset some marks (all of them in a third of the episodes) are erased as the pad would erase them (`erase_marks`), then play | boards with one to a few marks left, done boards, under every arm pose play makes |
 | `play` | the play operator alone (a fifth of `wipe`'s episodes; the only scenario of tasks without a scripted solution here) | what the world model was trained on: full boards, rarely done |
 
+`microwave` has its own two: `solve` (a play operator whose only motion, while the door is
+short of open, is a grasp and a pull to 55–95°, then a release; then play goes on) and
+`pre_opened` (the door set at reset to an angle drawn from 0–100°, at rest, then play: its
+spring swings it shut, through the success angle, unless play catches it). `box_pivot` and
+`kettlebell` have play alone.
+
 Episode i of a run with `seed` starts from `episode_seed(seed, i)` (as `sim play`), its
 scenario drawn from the same seed, so a seed's frames are the same every time, and the seed's
 role (hw_core/model/seeds.py) says what they may be used for. Frames are what the world model
@@ -33,8 +39,8 @@ import numpy as np
 
 from hw_core.sim.episodes import JPEG_QUALITY  # the camera's, as everything the sim records
 
-SCENARIOS = ("solve", "pre_erased", "play")
-STEPS = {"solve": 200, "pre_erased": 200, "play": 200}    # 20 s each at 10 Hz
+SCENARIOS = ("solve", "pre_erased", "pre_opened", "play")
+STEPS = {"solve": 200, "pre_erased": 200, "pre_opened": 200, "play": 200}    # 20 s each at 10 Hz
 RENDER_SIZE = 128                                          # what the camera records
 DATA_VERSION = 1                                           # bump when the frames change
 
@@ -57,6 +63,8 @@ def scenarios_for(task: str) -> dict[str, float]:
     """{scenario: probability} for a task: a solution where one is scripted, play otherwise."""
     if task == "wipe":
         return {"solve": 0.4, "pre_erased": 0.4, "play": 0.2}
+    if task == "microwave":
+        return {"solve": 0.4, "pre_opened": 0.3, "play": 0.3}
     return {"play": 1.0}
 
 
@@ -95,6 +103,43 @@ def wipe_solver(world, seed: int):
     op = WipeSolver(world.task, world.ik, seed, lambda: world.task.targets(world.model, world.data))
     op.reset(world.joint_state()[0])
     return op
+
+
+# ----------------------------------------------------------------------------- microwave
+def microwave_solver(world, seed: int):
+    """A play operator whose only motion, while the door is short of open, is to grasp the
+    handle and pull the door to 55–95° (the play motion's grasp and arc), hold, let go; once
+    the door is open it plays as usual (the spring swings it shut again)."""
+    from hw_core.sim.play import PlayOperator
+    from hw_core.sim.tasks.microwave import handle_position
+
+    class MicrowaveSolver(PlayOperator):
+        def menu(self):
+            if self.task.success(world.model, world.data):
+                return super().menu()
+            return {"solve_pull": (1.0, self.solve_pull)}
+
+        def solve_pull(self):
+            t = self.targets_fn()
+            approach, open_rad = self._approach(), self._open_rad()
+            error = self.rng.normal(0.0, 0.002, 3)
+            handle = handle_position(t["hinge"], t["yaw"], t["door_angle_rad"]) + error
+            out = self.motions.grasp(self.tip, handle, approach, close_rad=0.0, open_rad=open_rad)
+            goal, speed = np.radians(self.rng.uniform(55.0, 95.0)), float(self.rng.uniform(0.05, 0.12))
+            out += self.motions.door_arc(t["hinge"], t["yaw"], t["door_angle_rad"], goal, speed, 0.0, error)
+            out += self.motions.hold(out[-1].tip, int(self.rng.integers(5, 30)), 0.0)
+            return out + self.motions.release(out[-1].tip, approach, open_rad)
+
+    op = MicrowaveSolver(world.task, world.ik, seed, lambda: world.task.targets(world.model, world.data))
+    op.reset(world.joint_state()[0])
+    return op
+
+
+def open_door(world, angle_rad: float) -> None:
+    """Set a `microwave` world's door at this angle, at rest (the success geometry)."""
+    task = world.task
+    task.place(world.model, world.data, task.hinge, task.yaw, door_angle_rad=float(angle_rad))
+    mujoco.mj_forward(world.model, world.data)
 
 
 # ----------------------------------------------------------------------------- the frames
@@ -152,7 +197,13 @@ def rollout(world, seed: int, scenario: str, size: int, steps: int | None = None
         count = NUM_MARKS if rng.random() < 1 / 3 else int(rng.integers(NUM_MARKS - 4, NUM_MARKS))
         erase_marks(world, rng.choice(NUM_MARKS, size=count, replace=False))
         obs = obs._replace(frames={RENDER_SIZE: world.render(RENDER_SIZE)})
-    operator = wipe_solver(world, seed) if scenario == "solve" else operator_for(world, seed)
+    elif scenario == "pre_opened":
+        from hw_core.sim.tasks.microwave import DOOR_MAX_RAD
+
+        open_door(world, rng.uniform(0.0, DOOR_MAX_RAD - 0.05))
+        obs = obs._replace(frames={RENDER_SIZE: world.render(RENDER_SIZE)})
+    solvers = {"wipe": wipe_solver, "microwave": microwave_solver}
+    operator = solvers[world.task.name](world, seed) if scenario == "solve" else operator_for(world, seed)
     n = steps or STEPS[scenario]
     frames, labels, commands = np.zeros((n, size, size, 3), np.uint8), np.zeros(n, bool), np.zeros((n, 8), np.float32)
     for k in range(n):

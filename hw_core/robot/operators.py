@@ -15,6 +15,12 @@ keeping the felt push-back in a band (deeper when it fades, easing off when it g
 after its planned strokes and goes home. With feedback off it feels nothing: it comes down to
 the depth it planned from the scene and holds it.
 
+`FeelingMicrowave` (`script = "feel_microwave"`): from the cabinet it saw it reaches for the
+handle, closes on it until it feels the squeeze on the trigger (closed on nothing, it reaches
+a little further in and tries once more), pulls the door open along the handle's arc (waiting
+when the door resists too much), lets go and goes home. With feedback off it closes, waits to
+be sure and pulls.
+
 The felt push-back is the felt torque's generalized force along the pressing direction: with v
 = dq/d(depth) along the planned path (rad/m), pressing deeper by δ does work -τ_felt·v δ, so
 F = -τ_felt · v [N] is the force the hand feels opposing the press (virtual work; no Jacobian
@@ -312,4 +318,273 @@ class FeelingWipe:
             if since >= self.home_s:
                 self._enter("done", t)
             return _blend(self.lifted, self.home, since, self.home_s)
+        return self.home
+
+
+# ----------------------------------------------------------------------------- the microwave scene
+@dataclass(frozen=True)
+class MicrowaveScene:
+    """What the operator saw before the first move: where the arm starts (the context's
+    commanded pose), the cabinet's hinge line (world, m, on the table) and its yaw [rad]. The
+    door starts shut."""
+
+    home: np.ndarray           # (8,) rad
+    hinge: np.ndarray          # (3,) m
+    yaw: float                 # rad
+
+    @classmethod
+    def from_episode(cls, path: Path | str) -> "MicrowaveScene":
+        """The scene at the start of a simulated `microwave` episode (a context episode): its
+        first /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
+        from hw_core.data.episode_reader import read_episode
+
+        ep = read_episode(path)
+        try:
+            _, state = next(ep.messages("/sim/object_state"))
+            _, command = next(ep.messages("/follower/cmd"))
+        except (KeyError, StopIteration):
+            raise ValueError(f"{path}: not a simulated episode with /sim/object_state and /follower/cmd "
+                             f"(make one with `hapticworld sim context --task microwave`)") from None
+        if state.get("task") != "microwave":
+            raise ValueError(f"{path}: a {state.get('task')!r} episode, not microwave")
+        poses = np.asarray(state["poses"], float).reshape(len(state["names"]), 7)  # x y z qw qx qy qz
+        cabinet = dict(zip(state["names"], poses))["microwave"]
+        return cls(home=np.asarray(command["q"], float), hinge=cabinet[:3].copy(),
+                   yaw=float(2.0 * math.atan2(cabinet[6], cabinet[3])))
+
+
+@dataclass(frozen=True)
+class PullFeel:
+    """How the operator grasps and pulls by feel: the felt squeeze on the trigger [N*m] that
+    says the fingers are on the bar, and the felt resistance to the pull [N, at the handle]
+    above which it waits for the door to give before pulling on."""
+
+    grip_felt_nm: float = 0.45
+    pull_max_n: float = 12.0
+    open_deg: float = 70.0         # how far it opens the door (success is 45 deg)
+
+    def __post_init__(self):
+        if not self.grip_felt_nm > 0 or not self.pull_max_n > 0:
+            raise ValueError(f"felt thresholds must be > 0, got grip {self.grip_felt_nm} N*m, "
+                             f"pull {self.pull_max_n} N")
+        if not 45.0 < self.open_deg <= 95.0:
+            raise ValueError(f"open_deg {self.open_deg}: allowed (45, 95] deg")
+
+
+class DoorPath:
+    """Joint positions of the grasp and the pull, precomputed by IK (the tool held pointing as
+    the play operator holds it), so that the hand script, called at the plant's 1 kHz, does
+    only arithmetic: `before(k)` the standoff in front of grasp point k, `grasp(k)` the grasp
+    point k (k = 0 aimed at the bar, k = 1 the second try, `reach_m` further in), and `at(a)`
+    the tip on the handle's arc with the door open by a [rad]."""
+
+    def __init__(self, ik, scene: MicrowaveScene, tool, *, standoff_m: float = 0.08, reach_m: float = 0.015,
+                 max_rad: float = 1.7, spacing_rad: float = 0.02):
+        from hw_core.sim.tasks.microwave import handle_position
+
+        self.ik, self.tool = ik, tool
+        self.approach = np.asarray(tool.direction, float) / np.linalg.norm(tool.direction)
+        solve = lambda q, tip, n=60: ik.solve(q, tip, axis=tool.axis, direction=tool.direction,  # noqa: E731
+                                             point=tool.tip_offset, iterations=n).q
+        home = np.asarray(scene.home, float)
+        handle = handle_position(scene.hinge, scene.yaw, 0.0)
+        self._grasp, self._before = [], []
+        for k in range(2):
+            tip = handle + self.approach * reach_m * k
+            self._before.append(solve(home, tip - self.approach * standoff_m))
+            self._grasp.append(solve(self._before[-1], tip))
+        self.angles = np.arange(0.0, max_rad + 1e-9, spacing_rad)
+        self.q = np.zeros((len(self.angles), N_JOINTS))
+        q = self._grasp[0]
+        for i, a in enumerate(self.angles):
+            q = solve(q, handle_position(scene.hinge, scene.yaw, float(a)), 60 if i == 0 else 20)
+            self.q[i] = q
+        self.hinge, self.yaw = scene.hinge, scene.yaw
+
+    def before(self, k: int) -> np.ndarray:
+        return self._before[k].copy()
+
+    def grasp(self, k: int) -> np.ndarray:
+        return self._grasp[k].copy()
+
+    def at(self, angle_rad: float) -> np.ndarray:
+        """q (8,) on the arc at this door angle (the gripper column is the IK's: set it)."""
+        i = float(np.interp(angle_rad, self.angles, np.arange(len(self.angles))))
+        k = min(int(i), len(self.angles) - 2)
+        f = i - k
+        return self.q[k] + f * (self.q[k + 1] - self.q[k])
+
+    def pull_direction(self, angle_rad: float, radius_m: float) -> np.ndarray:
+        """dq/d(handle travel) at this angle (8,) [rad/m]: the arc's dq/da over the handle's radius."""
+        h = 0.01
+        return (self.at(angle_rad + h) - self.at(max(0.0, angle_rad - h))) / ((angle_rad + h - max(0.0, angle_rad - h))
+                                                                             * radius_m)
+
+    def back_from(self, q: np.ndarray, back_m: float = 0.08) -> np.ndarray:
+        """q with the tip backed off `back_m` against the approach (one IK solve: once per episode)."""
+        tip = self.ik.point(q, self.tool.tip_offset) - self.approach * back_m
+        return self.ik.solve(q, tip, axis=self.tool.axis, direction=self.tool.direction,
+                             point=self.tool.tip_offset, iterations=60).q
+
+
+class FeelingMicrowave:
+    """The feeling microwave operator: a hand script called (t, q, felt torque). From the
+    cabinet it saw it reaches for the handle with the gripper open, closes on it, pulls the door
+    open along the handle's arc to `feel.open_deg`, lets go, backs off and goes home.
+
+    With feedback it feels the squeeze on the trigger when the fingers meet the bar, and pulls at
+    once. When the trigger closes fully without a squeeze it has missed short: it opens,
+    reaches further in (DoorPath's `reach_m`) and closes again; when the squeeze goes while it
+    pulls (the bar slipped out) it opens and takes the handle again where it aimed (either
+    once). While pulling, a resistance above
+    `feel.pull_max_n` makes it wait for the door to give. With feedback off (`feedback_on`
+    False: it is told, as a person is) it feels nothing: it closes fully, waits `blind_wait_s`
+    to be sure of the grip, and pulls at the same speed. Phases: wait → settle → approach → reach → close → (regrasp → reach →
+    close) → pull → hold → release → back → home → done."""
+
+    feels = True
+    PHASES = ("wait", "settle", "approach", "reach", "close", "regrasp", "pull", "hold", "release", "back",
+              "home", "done")
+
+    def __init__(self, scene: MicrowaveScene, feel: PullFeel = PullFeel(), *, settle_s: float = 3.0,
+                 approach_s: float = 2.5, reach_s: float = 1.0, close_s: float = 1.0, blind_wait_s: float = 1.0,
+                 pull_deg_s: float = 30.0, hold_s: float = 0.5, release_s: float = 0.5, back_s: float = 1.0,
+                 home_s: float = 2.0, open_rad: float = -0.8, closed_rad: float = 0.0,
+                 feel_time_constant_s: float = 0.1, feedback_on: bool = True, gravity=None, ik=None,
+                 path: DoorPath | None = None, trace: list | None = None):
+        from hw_core.sim.ik import TcpIK
+        from hw_core.sim.tasks.microwave import HANDLE_IN_DOOR, MicrowaveTask
+
+        self.scene, self.feel = scene, feel
+        self.ik = ik or TcpIK()
+        self.gravity = gravity or self.ik.model.gravity
+        self.path = path or DoorPath(self.ik, scene, MicrowaveTask().tool)
+        self.radius_m = float(np.hypot(HANDLE_IN_DOOR[0], HANDLE_IN_DOOR[1]))
+        self.home = np.asarray(scene.home, float)
+        self.settle_s, self.approach_s, self.reach_s, self.close_s = settle_s, approach_s, reach_s, close_s
+        self.blind_wait_s, self.hold_s, self.release_s, self.back_s, self.home_s = (
+            blind_wait_s, hold_s, release_s, back_s, home_s)
+        self.pull_rad_s = math.radians(pull_deg_s)
+        self.open_rad, self.closed_rad = open_rad, closed_rad
+        self.tau_s = feel_time_constant_s
+        self.feedback_on = bool(feedback_on)
+        self.trace = trace
+        self.phase, self.phase_since = "wait", 0.0
+        self.live_since: float | None = None
+        self.attempt = 0                # grasps taken again so far (at most one)
+        self.aim = 0                    # 0: at the bar as seen; 1: further in (after closing on nothing)
+        self.grip_felt = False
+        self.lost_for_s = 0.0           # how long the felt squeeze has been gone while pulling
+        self.angle = 0.0                # rad, how far it has pulled the door along the arc
+        self.squeeze_nm = 0.0           # the felt squeeze on the trigger, as perceived (low-passed)
+        self.resist_n = 0.0             # the felt resistance to the pull, as perceived
+        self.q_target = self.home.copy()
+        self._from = self.home.copy()   # where the current blend starts
+        self._last_t: float | None = None
+        self._next_trace = 0.0
+
+    def _enter(self, phase: str, t: float, q_from=None) -> None:
+        self.phase, self.phase_since = phase, t
+        self._from = (self.q_target if q_from is None else q_from).copy()
+
+    def _with_gripper(self, q: np.ndarray, gripper: float) -> np.ndarray:
+        q = q.copy()
+        q[N_ARM] = gripper
+        return q
+
+    def __call__(self, t: float, q: np.ndarray, felt_torque: np.ndarray):
+        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
+        self._last_t = t
+        felt = np.asarray(felt_torque, float)
+        k = 1.0 - math.exp(-dt / self.tau_s)
+        # squeezing the trigger against the bar: the world pushes it back open (toward -q)
+        self.squeeze_nm += k * (-felt[N_ARM] - self.squeeze_nm)
+        if self.phase == "pull":
+            resist = pushback_n(felt, self.path.pull_direction(self.angle, self.radius_m))
+            self.resist_n += k * (resist - self.resist_n)
+        previous = self.q_target
+        self.q_target = self._step(t, dt, felt)
+        if self.trace is not None and t >= self._next_trace:
+            self._next_trace = t + 0.1
+            self.trace.append((round(t, 3), self.phase, round(math.degrees(self.angle), 2),
+                               round(self.squeeze_nm, 3), round(self.resist_n, 3)))
+        dq_target = (self.q_target - previous) / dt if dt > 0 else np.zeros(N_JOINTS)
+        return self.q_target.copy(), dq_target
+
+    def _step(self, t: float, dt: float, felt: np.ndarray) -> np.ndarray:
+        since = t - self.phase_since
+        feels = self.feedback_on   # with feedback off it knows a squeeze not felt says nothing
+        if self.phase == "wait":
+            if arm_is_live(felt, self.gravity(self.q_target)):
+                self.live_since = t if self.live_since is None else self.live_since
+                if t - self.live_since >= 0.3:
+                    self._enter("settle", t)
+            else:
+                self.live_since = None
+            return self.home
+        if self.phase == "settle":
+            if since >= self.settle_s:
+                self._enter("approach", t)
+            return self.home
+        if self.phase == "approach":
+            goal = self._with_gripper(self.path.before(self.aim), self.open_rad)
+            if since >= self.approach_s:
+                self._enter("reach", t, goal)
+            return _blend(self._from, goal, since, self.approach_s)
+        if self.phase == "reach":
+            goal = self._with_gripper(self.path.grasp(self.aim), self.open_rad)
+            if since >= self.reach_s:
+                self._enter("close", t, goal)
+            return _blend(self._from, goal, since, self.reach_s)
+        if self.phase == "close":
+            f = min(1.0, since / self.close_s)
+            out = self._with_gripper(self._from, self.open_rad + f * (self.closed_rad - self.open_rad))
+            if feels and self.squeeze_nm >= self.feel.grip_felt_nm:
+                self.grip_felt = True
+                self._enter("pull", t, self._with_gripper(out, self.closed_rad))
+            elif feels and since >= self.close_s + 0.3 and self.attempt == 0:
+                self.attempt, self.aim = 1, 1   # closed on nothing: open and reach further in
+                self._enter("regrasp", t, out)
+            elif since >= self.close_s + (0.3 if feels else self.blind_wait_s):
+                self._enter("pull", t, self._with_gripper(out, self.closed_rad))
+            return out
+        if self.phase == "regrasp":
+            goal = self._with_gripper(self.path.before(self.aim), self.open_rad)
+            span = self.reach_s
+            if since >= span:
+                self._enter("reach", t, goal)
+            return _blend(self._from, goal, since, span)
+        if self.phase == "pull":
+            if feels and self.grip_felt and self.squeeze_nm < self.feel.grip_felt_nm / 3:
+                self.lost_for_s += dt     # the squeeze is gone: the bar slipped out of the fingers
+                if self.lost_for_s >= 0.2 and self.attempt == 0:
+                    self.attempt, self.grip_felt, self.angle = 1, False, 0.0   # again, at the same aim
+                    self._enter("regrasp", t)
+                    return self._from
+            else:
+                self.lost_for_s = 0.0
+            if not (feels and self.resist_n > self.feel.pull_max_n):
+                self.angle = min(self.angle + self.pull_rad_s * dt, math.radians(self.feel.open_deg))
+            out = self._with_gripper(self.path.at(self.angle), self.closed_rad)
+            if self.angle >= math.radians(self.feel.open_deg):
+                self._enter("hold", t, out)
+            return out
+        if self.phase == "hold":
+            if since >= self.hold_s:
+                self._enter("release", t)
+            return self._from
+        if self.phase == "release":
+            goal = self._with_gripper(self._from, self.open_rad)
+            if since >= self.release_s:
+                self._enter("back", t, goal)
+                self._back = self._with_gripper(self.path.back_from(goal), self.open_rad)
+            return _blend(self._from, goal, since, self.release_s)
+        if self.phase == "back":
+            if since >= self.back_s:
+                self._enter("home", t, self._back)
+            return _blend(self._from, self._back, since, self.back_s)
+        if self.phase == "home":
+            if since >= self.home_s:
+                self._enter("done", t, self.home)
+            return _blend(self._from, self.home, since, self.home_s)
         return self.home
