@@ -24,7 +24,7 @@ from schemas import JOINT_NAMES, N_JOINTS
 PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics", "viewer", "sim_follower", "policy")
 DEVICES = ("emulated", "real")
 EMULATORS = ("in_process", "process")
-HAND_SCRIPTS = ("sine", "press", "pose", "none", "feel_wipe", "feel_microwave")  # the emulated operator's hand
+HAND_SCRIPTS = ("sine", "press", "pose", "none", "feel_wipe", "feel_microwave", "feel_box_pivot")  # the emulated operator's hand
 # Fault drills an emulator in another process can run (the others reach into the emulator).
 PROCESS_EMULATOR_FAULTS = ("none", "wrong_type")
 PREDICTORS = ("replay", "virtual_wall", "physics", "learned")
@@ -101,6 +101,7 @@ class HandConfig:
     # sine (sway around home), press (into a joint), pose (to a target), none, feel_wipe
     # (hw_core/robot/operators.py: wipes the marks of `scene_episode` by the felt torque) or
     # feel_microwave (opens the door of `scene_episode`'s microwave, grasping and pulling by feel)
+    # or feel_box_pivot (turns `scene_episode`'s box up about its pivot, keeping contact by feel)
     script: str = "sine"
     press_joint: str = "joint4"
     press_offset_rad: float = 0.4          # how far past home the hand pushes
@@ -119,7 +120,8 @@ class HandConfig:
     # episode, `hapticworld sim context --task wipe`; relative to the repository root), the felt
     # push-back [N] it comes down to, the band it strokes in, the depth below the board [m] it
     # presses to when it feels nothing, the passes per lane; it leaves home press_start_s after
-    # the arm comes alive.
+    # the arm comes alive. Script "feel_box_pivot" reads scene_episode, press_start_s, the felt
+    # push-back and band (on the box's near face) and planned_depth_m (into it) the same way.
     scene_episode: str = ""
     feel_target_n: float = 4.0
     feel_band_n: list[float] = field(default_factory=lambda: [3.0, 7.0])
@@ -407,7 +409,7 @@ class TaskConfig:
                 bad(f"[{role}] follow", "must be leader or command")
             if arm.hand.script not in HAND_SCRIPTS:
                 bad(f"[{role}.hand] script", f"{arm.hand.script!r}: must be one of {', '.join(HAND_SCRIPTS)}")
-            if arm.hand.script in ("feel_wipe", "feel_microwave") and role == "leader" and arm.device == "emulated":
+            if arm.hand.script.startswith("feel_") and role == "leader" and arm.device == "emulated":
                 self._check_feeling_hand(arm.hand, bad)
             if arm.hand.feedback_on not in (None, self.feedback.enabled):
                 bad(f"[{role}.hand] feedback_on", "filled in from [feedback] enabled: leave it out")

@@ -135,3 +135,17 @@ def test_the_logged_attempts_read_back_into_the_same_table(tmp_path):
     assert summarize(back) == summarize(attempts)
     table = summary_table(summarize(back))
     assert "| on | 1 (0) | 1," in table and "| 1 of 1 |" in table
+
+
+def test_collect_refuses_a_judge_of_another_task_and_held_out_seeds(tmp_path, capsys):
+    from hw_core.policy.judge import SuccessJudge, save_judge, tiny
+    from tools.cli import main
+
+    judge = save_judge(tmp_path / "wipe_judge.pt", SuccessJudge(tiny("wipe")), step=0)
+    assert main(["demos", "collect", "--task", "microwave", "--feedback", "on", "--episodes", "1",
+                 "--seed", "100", "--out", str(tmp_path / "out"), "--judge", str(judge)]) == 2
+    assert "judges 'wipe', not 'microwave'" in capsys.readouterr().err
+    assert main(["demos", "collect", "--task", "box_pivot", "--feedback", "off", "--episodes", "2",
+                 "--seed", "949", "--out", str(tmp_path / "out"), "--judge", str(judge)]) == 2
+    assert "development or test seeds" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

@@ -262,6 +262,21 @@ def test_an_open_door_is_success_and_the_scripted_pull_opens_it():
         assert not labels[0] and labels.any()
 
 
+def test_a_standing_box_is_success_and_the_scripted_pivot_stands_it_up():
+    from hw_core.policy.judge_data import RENDER_SIZE, rollout, scenarios_for, stand_box
+
+    assert set(scenarios_for("box_pivot")) == {"solve", "pre_upright", "play"}
+    with SimWorld("box_pivot", image_sizes=(RENDER_SIZE,)) as world:
+        world.reset(5)
+        assert not world.success()
+        stand_box(world)
+        for _ in range(5):       # it stays up, at rest
+            world.step(world.joint_state()[0], render=False)
+        assert world.success()
+        _, labels, _ = rollout(world, 5, "solve", 32, steps=60)
+        assert not labels[0] and labels.any()
+
+
 def test_erased_marks_are_success_in_the_wipe_world():
     from hw_core.policy.judge_data import RENDER_SIZE, camera_view, erase_marks
     from hw_core.sim.follower import SimWorld

@@ -3,7 +3,7 @@
     hapticworld demos list DIR [--json]
     hapticworld demos export DIR --format npz|lerobot --out OUT [--label success|fail|any] [--force]
                              [--kind auto|demos|play]
-    hapticworld demos collect --task wipe|microwave --feedback on|off --episodes N --seed S --out DIR [--judge FILE]
+    hapticworld demos collect --task wipe|microwave|box_pivot --feedback on|off --episodes N --seed S --out DIR [--judge FILE]
                               [--world learned|physics]
     hapticworld demos summary DIR [DIR …]      the Q2 table of the collect.jsonl files under DIRs
 
@@ -214,6 +214,10 @@ def collect_command(args) -> int:
         judge, _ = load_judge(judge_path)
     except JudgeFileError as exc:
         return _fail("collect", exc)
+    if judge.cfg.task != args.task:
+        print(f"hapticworld demos collect: error: {judge_path} judges {judge.cfg.task!r}, not {args.task!r}: "
+              f"pass the {args.task} judge (models/judges/{args.task}/judge.pt)", file=sys.stderr)
+        return 2
     import torch
 
     torch.set_num_threads(1)  # the rig needs the cores more than the judge's batch does

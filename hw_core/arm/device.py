@@ -87,6 +87,8 @@ def operator_hand(arm: ArmSection) -> OperatorHand | None:
         script = feeling_wipe(hand, home)
     elif hand.script == "feel_microwave":
         script = feeling_microwave(hand, home)
+    elif hand.script == "feel_box_pivot":
+        script = feeling_pivot(hand, home)
     else:
         script = SineScript(home, figures["sine_amplitude"], figures["sine_frequency_hz"])
     return OperatorHand(script, stiffness=list(hand.stiffness) or None, damping=list(hand.damping) or None)
@@ -116,6 +118,19 @@ def feeling_microwave(hand, home):
     feel = PullFeel(grip_felt_nm=hand.grip_felt_nm, pull_max_n=hand.pull_max_n, open_deg=hand.open_deg)
     return FeelingMicrowave(scene, feel, settle_s=hand.press_start_s,
                             feedback_on=hand.feedback_on is not False)
+
+
+def feeling_pivot(hand, home):
+    """The feeling box_pivot operator of [leader.hand] (script "feel_box_pivot"), starting at `home`."""
+    from hw_core.paths import REPO_ROOT
+    from hw_core.robot.operators import BoxScene, FeelingPivot, PressFeel
+
+    path = Path(hand.scene_episode).expanduser()
+    scene = BoxScene.from_episode(path if path.is_absolute() else REPO_ROOT / path)
+    scene = BoxScene(home=np.asarray(home, float), pivot=scene.pivot, push_direction=scene.push_direction)
+    feel = PressFeel(target_n=hand.feel_target_n, low_n=hand.feel_band_n[0], high_n=hand.feel_band_n[1],
+                     planned_depth_m=hand.planned_depth_m, min_depth_m=-0.005, max_depth_m=0.03)
+    return FeelingPivot(scene, feel, settle_s=hand.press_start_s)
 
 
 def emulated_plant(role: str, arm: ArmSection, mount: str) -> PinocchioArmPlant:

@@ -13,8 +13,10 @@ are chosen to reach and pass it, and to show many frames just short of it:
 `microwave` has its own two: `solve` (a play operator whose only motion, while the door is
 short of open, is a grasp and a pull to 55–95°, then a release; then play goes on) and
 `pre_opened` (the door set at reset to an angle drawn from 0–100°, at rest, then play: its
-spring swings it shut, through the success angle, unless play catches it). `box_pivot` and
-`kettlebell` have play alone.
+spring swings it shut, through the success angle, unless play catches it). `box_pivot` has
+`solve` (the play operator's full pivot, closed loop on the box's tilt, again while the box is
+not up) and `pre_upright` (the box set at reset standing on its far end against the lip, then
+play, which pushes it over now and then). `kettlebell` has play alone.
 
 Episode i of a run with `seed` starts from `episode_seed(seed, i)` (as `sim play`), its
 scenario drawn from the same seed, so a seed's frames are the same every time, and the seed's
@@ -39,8 +41,8 @@ import numpy as np
 
 from hw_core.sim.episodes import JPEG_QUALITY  # the camera's, as everything the sim records
 
-SCENARIOS = ("solve", "pre_erased", "pre_opened", "play")
-STEPS = {"solve": 200, "pre_erased": 200, "pre_opened": 200, "play": 200}    # 20 s each at 10 Hz
+SCENARIOS = ("solve", "pre_erased", "pre_opened", "pre_upright", "play")
+STEPS = {name: 200 for name in SCENARIOS}    # 20 s each at 10 Hz
 RENDER_SIZE = 128                                          # what the camera records
 DATA_VERSION = 1                                           # bump when the frames change
 
@@ -65,6 +67,8 @@ def scenarios_for(task: str) -> dict[str, float]:
         return {"solve": 0.4, "pre_erased": 0.4, "play": 0.2}
     if task == "microwave":
         return {"solve": 0.4, "pre_opened": 0.3, "play": 0.3}
+    if task == "box_pivot":
+        return {"solve": 0.4, "pre_upright": 0.3, "play": 0.3}
     return {"play": 1.0}
 
 
@@ -142,6 +146,43 @@ def open_door(world, angle_rad: float) -> None:
     mujoco.mj_forward(world.model, world.data)
 
 
+# ----------------------------------------------------------------------------- box_pivot
+def box_solver(world, seed: int):
+    """A play operator whose only motion, while the box is not up, is the full pivot (play's
+    closed-loop push, stopped past the balance); once it stands it plays as usual."""
+    from hw_core.sim.play import PlayOperator
+
+    class BoxSolver(PlayOperator):
+        def menu(self):
+            if self.task.success(world.model, world.data):
+                return super().menu()
+            return {"solve_pivot": (1.0, lambda: self.play_pivot(full=True))}
+
+    op = BoxSolver(world.task, world.ik, seed, lambda: world.task.targets(world.model, world.data))
+    op.reset(world.joint_state()[0])
+    return op
+
+
+def stand_box(world) -> None:
+    """Stand a `box_pivot` world's box upright on its far end face, against the lip (the
+    success geometry), at rest."""
+    from hw_core.sim.tasks.base import set_free_pose
+    from hw_core.sim.tasks.box_pivot import BOX_HALF_M
+
+    task = world.task
+    hx, _, hz = BOX_HALF_M
+    u = task.push_direction
+    centre = task.pivot - u * hz + np.array([0.0, 0.0, hx + 0.001])
+    half = np.sqrt(0.5)   # the long axis (x) turned up: -90 deg about the box's y, after the yaw
+    yaw = np.array([np.cos(task.yaw / 2), 0.0, 0.0, np.sin(task.yaw / 2)])
+    pitch = np.array([half, 0.0, -half, 0.0])
+    quat = np.zeros(4)
+    mujoco.mju_mulQuat(quat, yaw, pitch)
+    set_free_pose(world.model, world.data, "box", centre, quat)
+    world.data.qvel[:] = 0.0
+    mujoco.mj_forward(world.model, world.data)
+
+
 # ----------------------------------------------------------------------------- the frames
 @dataclass
 class JudgeFrames:
@@ -202,7 +243,10 @@ def rollout(world, seed: int, scenario: str, size: int, steps: int | None = None
 
         open_door(world, rng.uniform(0.0, DOOR_MAX_RAD - 0.05))
         obs = obs._replace(frames={RENDER_SIZE: world.render(RENDER_SIZE)})
-    solvers = {"wipe": wipe_solver, "microwave": microwave_solver}
+    elif scenario == "pre_upright":
+        stand_box(world)
+        obs = obs._replace(frames={RENDER_SIZE: world.render(RENDER_SIZE)})
+    solvers = {"wipe": wipe_solver, "microwave": microwave_solver, "box_pivot": box_solver}
     operator = solvers[world.task.name](world, seed) if scenario == "solve" else operator_for(world, seed)
     n = steps or STEPS[scenario]
     frames, labels, commands = np.zeros((n, size, size, 3), np.uint8), np.zeros(n, bool), np.zeros((n, 8), np.float32)

@@ -588,3 +588,207 @@ class FeelingMicrowave:
                 self._enter("done", t, self.home)
             return _blend(self._from, self.home, since, self.home_s)
         return self.home
+
+
+# ----------------------------------------------------------------------------- the box_pivot scene
+@dataclass(frozen=True)
+class BoxScene:
+    """What the operator saw before the first move: where the arm starts (the context's
+    commanded pose), the edge the lying box will pivot about (the centre of its far bottom
+    edge, against the fixture's lip; world, m) and the push direction u (horizontal, toward the
+    fixture)."""
+
+    home: np.ndarray           # (8,) rad
+    pivot: np.ndarray          # (3,) m
+    push_direction: np.ndarray  # (3,) unit
+
+    @classmethod
+    def from_episode(cls, path: Path | str) -> "BoxScene":
+        """The scene at the start of a simulated `box_pivot` episode (a context episode): its
+        first /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
+        from hw_core.data.episode_reader import read_episode
+        from hw_core.sim.tasks.box_pivot import BOX_HALF_M
+
+        ep = read_episode(path)
+        try:
+            _, state = next(ep.messages("/sim/object_state"))
+            _, command = next(ep.messages("/follower/cmd"))
+        except (KeyError, StopIteration):
+            raise ValueError(f"{path}: not a simulated episode with /sim/object_state and /follower/cmd "
+                             f"(make one with `hapticworld sim context --task box_pivot`)") from None
+        if state.get("task") != "box_pivot":
+            raise ValueError(f"{path}: a {state.get('task')!r} episode, not box_pivot")
+        poses = np.asarray(state["poses"], float).reshape(len(state["names"]), 7)  # x y z qw qx qy qz
+        box = dict(zip(state["names"], poses))["box"]
+        yaw = 2.0 * math.atan2(box[6], box[3])
+        u = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        pivot = box[:3] + u * BOX_HALF_M[0] - np.array([0.0, 0.0, BOX_HALF_M[2]])
+        return cls(home=np.asarray(command["q"], float), pivot=pivot, push_direction=u)
+
+
+class PivotPath:
+    """Joint positions of the fingertip on the lying box's near face as the box turns about its
+    pivot: `at(theta, depth)` puts the tip `depth` [m] into the face (along its inward normal)
+    at the point PUSH_HEIGHT_M up it, with the box turned by theta [rad]. Precomputed by IK at
+    two depths (the hand script runs at the plant's 1 kHz and only interpolates)."""
+
+    DEPTHS_M = (-0.04, 0.04)
+
+    def __init__(self, ik, scene: BoxScene, tool, max_rad: float = math.radians(90.0), spacing_rad: float = 0.02):
+        from hw_core.sim.tasks.box_pivot import pivot_corner
+
+        self.scene = scene
+        self.thetas = np.arange(0.0, max_rad + 1e-9, spacing_rad)
+        self.q = np.zeros((len(self.DEPTHS_M), len(self.thetas), N_JOINTS))
+        for d, depth in enumerate(self.DEPTHS_M):
+            q = np.asarray(scene.home, float)
+            for i, theta in enumerate(self.thetas):
+                face, normal = pivot_corner(scene.pivot, scene.push_direction, float(theta))
+                q = ik.solve(q, face + normal * depth, axis=tool.axis, direction=tool.direction,
+                             point=tool.tip_offset, iterations=60 if i == 0 else 20).q
+                self.q[d, i] = q
+        self.q[:, :, N_ARM] = scene.home[N_ARM]
+
+    def at(self, theta: float, depth_m: float) -> np.ndarray:
+        i = float(np.interp(theta, self.thetas, np.arange(len(self.thetas))))
+        k = min(int(i), len(self.thetas) - 2)
+        f = i - k
+        q0 = self.q[0, k] + f * (self.q[0, k + 1] - self.q[0, k])
+        q1 = self.q[1, k] + f * (self.q[1, k + 1] - self.q[1, k])
+        d0, d1 = self.DEPTHS_M
+        return q0 + (depth_m - d0) / (d1 - d0) * (q1 - q0)
+
+    def press_direction(self, theta: float) -> np.ndarray:
+        """dq/d(depth) at theta (8,) [rad/m]."""
+        d0, d1 = self.DEPTHS_M
+        return (self.at(theta, d1) - self.at(theta, d0)) / (d1 - d0)
+
+
+class FeelingPivot:
+    """The feeling box_pivot operator: a hand script called (t, q, felt torque). From the box
+    it saw it comes down behind the near face, moves in until it feels the face push back, and
+    turns the box up about its pivot: the tip follows the face's arc at `turn_deg_s`, keeping
+    the felt push-back in a band (deeper when it fades, the turn held while it is too strong),
+    past `stop_deg` until the box gives (the push-back goes: it has fallen onto its end), then
+    lifts off and goes home. A press that has felt nothing (feedback off) keeps the depth it planned and turns at
+    its planned rate. Phases: wait → settle → approach → touch → pivot → lift → home → done."""
+
+    feels = True
+    PHASES = ("wait", "settle", "approach", "touch", "pivot", "lift", "home", "done")
+
+    def __init__(self, scene: BoxScene, feel: PressFeel = PressFeel(target_n=2.0, low_n=1.0, high_n=6.0,
+                                                                     planned_depth_m=0.015, min_depth_m=-0.005,
+                                                                     max_depth_m=0.03),
+                 *, settle_s: float = 3.0, approach_s: float = 2.5, standoff_m: float = 0.04,
+                 touch_m_s: float = 0.02, turn_deg_s: float = 20.0, stop_deg: float = 78.0,
+                 lift_s: float = 1.0, home_s: float = 2.0, feel_time_constant_s: float = 0.1,
+                 gravity=None, ik=None, path: PivotPath | None = None, trace: list | None = None):
+        from hw_core.sim.ik import TcpIK
+        from hw_core.sim.tasks.box_pivot import BoxPivotTask
+
+        self.scene, self.feel = scene, feel
+        self.ik = ik or TcpIK()
+        self.gravity = gravity or self.ik.model.gravity
+        self.tool = BoxPivotTask().tool
+        self.path = path or PivotPath(self.ik, scene, self.tool)
+        self.home = np.asarray(scene.home, float)
+        self.settle_s, self.approach_s, self.standoff_m = settle_s, approach_s, standoff_m
+        self.touch_m_s, self.turn_rad_s = touch_m_s, math.radians(turn_deg_s)
+        self.stop_rad, self.lift_s, self.home_s = math.radians(stop_deg), lift_s, home_s
+        self.tau_s = feel_time_constant_s
+        self.trace = trace
+        self.phase, self.phase_since = "wait", 0.0
+        self.live_since: float | None = None
+        self.theta = 0.0                # rad, how far along the arc it has turned the box
+        self.depth = -standoff_m        # m into the near face
+        self.felt_n = 0.0
+        self.felt_contact = False
+        self.gone_for_s = 0.0           # how long the push-back has been gone past stop_deg
+        self.at_limit_for_s = 0.0
+        self.q_target = self.home.copy()
+        self._from = self.home.copy()
+        self._last_t: float | None = None
+        self._next_trace = 0.0
+        # above the start and behind the face, where it comes down first
+        above = self.ik.point(self.path.at(0.0, -standoff_m), self.tool.tip_offset) + np.array([0.0, 0.0, 0.08])
+        self._above = self.ik.solve(self.path.at(0.0, -standoff_m), above, axis=self.tool.axis,
+                                    direction=self.tool.direction, point=self.tool.tip_offset, iterations=60).q
+        self._above[N_ARM] = self.home[N_ARM]
+
+    def _enter(self, phase: str, t: float) -> None:
+        self.phase, self.phase_since = phase, t
+        self._from = self.q_target.copy()
+
+    def __call__(self, t: float, q: np.ndarray, felt_torque: np.ndarray):
+        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
+        self._last_t = t
+        if self.phase in ("touch", "pivot"):
+            felt = pushback_n(felt_torque, self.path.press_direction(self.theta))
+            self.felt_n += (1.0 - math.exp(-dt / self.tau_s)) * (felt - self.felt_n)
+        previous = self.q_target
+        self.q_target = self._step(t, dt, np.asarray(felt_torque, float))
+        if self.trace is not None and t >= self._next_trace:
+            self._next_trace = t + 0.1
+            self.trace.append((round(t, 3), self.phase, round(math.degrees(self.theta), 2), round(self.depth, 4),
+                               round(self.felt_n, 3)))
+        dq_target = (self.q_target - previous) / dt if dt > 0 else np.zeros(N_JOINTS)
+        return self.q_target.copy(), dq_target
+
+    def _step(self, t: float, dt: float, felt: np.ndarray) -> np.ndarray:
+        since = t - self.phase_since
+        if self.phase == "wait":
+            if arm_is_live(felt, self.gravity(self.q_target)):
+                self.live_since = t if self.live_since is None else self.live_since
+                if t - self.live_since >= 0.3:
+                    self._enter("settle", t)
+            else:
+                self.live_since = None
+            return self.home
+        if self.phase == "settle":
+            if since >= self.settle_s:
+                self._enter("approach", t)
+            return self.home
+        if self.phase == "approach":       # above the start, then down behind the face
+            half = self.approach_s / 2
+            if since < half:
+                return _blend(self._from, self._above, since, half)
+            if since >= self.approach_s:
+                self._enter("touch", t)
+            return _blend(self._above, self.path.at(0.0, -self.standoff_m), since - half, half)
+        if self.phase == "touch":
+            self.depth = min(self.depth + self.touch_m_s * dt, self.feel.max_depth_m)
+            if self.felt_n >= self.feel.target_n:
+                self.felt_contact = True
+                self._enter("pivot", t)
+            elif self.depth >= self.feel.planned_depth_m:
+                self._enter("pivot", t)     # nothing felt: it trusts what it saw
+            return self.path.at(0.0, self.depth)
+        if self.phase == "pivot":
+            self.felt_contact = self.felt_contact or self.felt_n >= self.feel.low_n
+            self.depth = adjust_depth(self.depth, self.felt_n, self.feel, self.felt_contact, dt)
+            # felt: it turns on until the box gives (it falls onto its end past the balance and
+            # the push-back goes); blind: to stop_deg, where the box it saw would have fallen
+            limit = math.pi / 2 if self.felt_contact else self.stop_rad
+            if not (self.felt_contact and self.felt_n > self.feel.high_n):
+                self.theta = min(self.theta + self.turn_rad_s * dt, limit)
+            gone = self.felt_contact and self.theta >= self.stop_rad and self.felt_n < self.feel.low_n / 2
+            self.gone_for_s = self.gone_for_s + dt if gone else 0.0
+            self.at_limit_for_s = self.at_limit_for_s + dt if self.theta >= limit else 0.0
+            if (self.felt_contact and (self.gone_for_s >= 0.3 or self.at_limit_for_s >= 1.0)) or \
+                    (not self.felt_contact and self.theta >= self.stop_rad):
+                self._enter("lift", t)
+                tip = self.ik.point(self.q_target, self.tool.tip_offset)
+                up = tip + np.array([0.0, 0.0, 0.07]) - self.scene.push_direction * 0.05
+                self._lifted = self.ik.solve(self.q_target, up, axis=self.tool.axis, direction=self.tool.direction,
+                                             point=self.tool.tip_offset, iterations=60).q
+                self._lifted[N_ARM] = self.home[N_ARM]
+            return self.path.at(self.theta, self.depth)
+        if self.phase == "lift":
+            if since >= self.lift_s:
+                self._enter("home", t)
+            return _blend(self._from, self._lifted, since, self.lift_s)
+        if self.phase == "home":
+            if since >= self.home_s:
+                self._enter("done", t)
+            return _blend(self._from, self.home, since, self.home_s)
+        return self.home
