@@ -1,6 +1,6 @@
 #!/bin/bash
 # Remakes this card's policies and figures, stage by stage, from the repository root:
-#   models/policies/microwave/make.sh collect   # 150 demonstrations: physics, then inside models/tiny4 on/off (~65 min)
+#   models/policies/microwave/make.sh collect   # 150 demonstrations: inside models/tiny4 on/off, then physics (~70 min)
 #   models/policies/microwave/make.sh train     # the four policies, two at a time (~50 min on 2 cores)
 #   models/policies/microwave/make.sh cells     # ship them here, score the eight cells on test seed 1000 (~12 min)
 #   models/policies/microwave/make.sh tables    # Q3 / Q4 and the plot from the saved cells
@@ -16,14 +16,15 @@ mkdir -p runs/logs
 
 case "${1:-}" in
 collect)
-  "$hw" demos collect --task microwave --world physics --feedback on --episodes 50 --seed 100 \
-      --out $data/physics --judge $judge > runs/logs/q2_microwave_physics.log 2>&1
   for s in $(seq 100 149); do            # on then off seed by seed, so that load drifts alike over both
     for fb in on off; do
       "$hw" demos collect --task microwave --feedback $fb --episodes 1 --seed "$s" --out $data/$fb \
           --judge $judge >> runs/logs/q2_microwave_inmodel.log 2>&1
     done
   done
+  # (session 9 ran this one beside the first two trainings of `train`)
+  "$hw" demos collect --task microwave --world physics --feedback on --episodes 50 --seed 100 \
+      --out $data/physics --judge $judge > runs/logs/q2_microwave_physics.log 2>&1
   "$hw" demos summary $data/on $data/off $data/physics ;;
 train)
   t() { "$hw" train policy --steps 8000 --threads 1 --label success "$@"; }
