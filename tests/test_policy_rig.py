@@ -212,8 +212,9 @@ def test_a_policy_task_drives_inside_its_tasks_shipped_model_with_its_shipped_po
     assert blob["step"] > 0 and not policy.cfg.image_only    # the torque-conditioned policy
 
 
-def test_the_shipped_wipe_policy_drives_the_rig_inside_the_wipe_model_at_10_hz(tmp_path):
-    """`hapticworld run wipe_policy`, as shipped (its own hub, logger folder and viewer port)."""
+@pytest.mark.parametrize("name", policy_task_configs())
+def test_the_shipped_policy_drives_the_rig_inside_its_model_at_10_hz(tmp_path, name):
+    """`hapticworld run <task>_policy`, as shipped (its own hub, logger folder and viewer port)."""
     import http.client
     import subprocess
     import sys
@@ -222,8 +223,8 @@ def test_the_shipped_wipe_policy_drives_the_rig_inside_the_wipe_model_at_10_hz(t
     from tests.rig import REPO
 
     port, viewer_port = free_port(), free_port()
-    rig = {"rig": f"wipepolicy{port}", "hub": f"tcp/127.0.0.1:{port}"}
-    argv = [sys.executable, "-m", "tools.cli", "run", "wipe_policy", "--out", str(tmp_path / "out"),
+    rig = {"rig": f"{name.replace('_', '')}{port}", "hub": f"tcp/127.0.0.1:{port}"}
+    argv = [sys.executable, "-m", "tools.cli", "run", name, "--out", str(tmp_path / "out"),
             "--set", f'transport.hub="{rig["hub"]}"', "--set", f'transport.rig="{rig["rig"]}"',
             "--set", f"viewer.port={viewer_port}"]
     peer = RigPeer(rig)
