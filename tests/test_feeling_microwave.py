@@ -17,6 +17,11 @@ GAIN = 0.5
 CLAMP = np.array([6.0, 6.0, 4.0, 4.0, 1.5, 1.5, 1.5, 1.0])
 
 
+def rendered(world, step) -> np.ndarray:
+    """What the leader renders of a follower step, as the demonstrations' rig: −gain·(τ − g), clamped."""
+    return np.clip(-GAIN * (step.tau - world.ik.model.gravity(step.q)), -CLAMP, CLAMP)
+
+
 @pytest.fixture(scope="module")
 def world():
     with SimWorld("microwave", image_sizes=(64,)) as w:
@@ -41,7 +46,7 @@ def drive(world, op: FeelingMicrowave, feedback_on: bool, limit_s: float = 20.0)
             target, _ = op(k * 0.1 + j * 0.01, q, felt if feedback_on else np.zeros(8))
         step = world.step(target, render=False)
         q = step.q
-        felt = np.clip(-GAIN * (step.tau - world.ik.model.gravity(step.q)), -CLAMP, CLAMP)
+        felt = rendered(world, step)
         widest = max(widest, world.task.door_angle_deg(world.data))
         if not phases or phases[-1] != op.phase:
             phases.append(op.phase)

@@ -1,6 +1,6 @@
 """The feeling box_pivot operator (hw_core/robot/operators.py `FeelingPivot`), pure (no
 processes): run against the simulated box itself, feeling what the leader would render of the
-follower's measured torque (−gain·(τ − g), clamped as the demonstrations' rig)."""
+follower's measured torque (`rendered`, as in tests/test_feeling_microwave.py)."""
 
 import numpy as np
 import pytest
@@ -9,10 +9,9 @@ from hw_core.config import load_task
 from hw_core.robot.operators import BoxScene, FeelingPivot, PressFeel
 from hw_core.sim.episodes import generate_context_episode
 from hw_core.sim.follower import SimWorld
+from tests.test_feeling_microwave import rendered
 
 SEED = 102
-GAIN = 0.5
-CLAMP = np.array([6.0, 6.0, 4.0, 4.0, 1.5, 1.5, 1.5, 1.0])
 FEEL = PressFeel(target_n=2.0, low_n=1.0, high_n=6.0, planned_depth_m=0.015, min_depth_m=-0.005, max_depth_m=0.03)
 
 
@@ -39,7 +38,7 @@ def drive(world, op: FeelingPivot, feedback_on: bool, limit_s: float = 20.0):
             target, _ = op(k * 0.1 + j * 0.01, q, felt if feedback_on else np.zeros(8))
         step = world.step(target, render=False)
         q = step.q
-        felt = np.clip(-GAIN * (step.tau - world.ik.model.gravity(step.q)), -CLAMP, CLAMP)
+        felt = rendered(world, step)
         succeeded = succeeded or world.success()
         if not phases or phases[-1] != op.phase:
             phases.append(op.phase)

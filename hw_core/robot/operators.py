@@ -90,6 +90,44 @@ def arm_is_live(felt_torque: np.ndarray, gravity: np.ndarray, ratio: float = 0.3
     return float(np.linalg.norm(np.asarray(felt_torque)[:N_ARM])) <= ratio * weight
 
 
+def scene_start(path: Path | str, task: str) -> tuple[dict, np.ndarray]:
+    """The start of a simulated episode of `task` (a context episode): {object name: pose
+    (x y z qw qx qy qz)} from its first /sim/object_state, and its first commanded pose (8,).
+    ValueError naming the file if it is not one."""
+    from hw_core.data.episode_reader import read_episode
+
+    ep = read_episode(path)
+    try:
+        _, state = next(ep.messages("/sim/object_state"))
+        _, command = next(ep.messages("/follower/cmd"))
+    except (KeyError, StopIteration):
+        raise ValueError(f"{path}: not a simulated episode with /sim/object_state and /follower/cmd "
+                         f"(make one with `hapticworld sim context --task {task}`)") from None
+    if state.get("task") != task:
+        raise ValueError(f"{path}: a {state.get('task')!r} episode, not {task}")
+    poses = np.asarray(state["poses"], float).reshape(len(state["names"]), 7)
+    return dict(zip(state["names"], poses)), np.asarray(command["q"], float)
+
+
+def waited_for_live_arm(op, t: float, since: float, felt, q) -> bool:
+    """The first two phases of every feeling operator: "wait" until the arm comes alive (its
+    weight off the hand, held 0.3 s: not a passing swing), then "settle" `op.settle_s` at home;
+    then it enters "approach". True while it is still in them (the hand holds home)."""
+    if op.phase == "wait":
+        if arm_is_live(felt, op.gravity(q)):
+            op.live_since = t if op.live_since is None else op.live_since
+            if t - op.live_since >= 0.3:
+                op._enter("settle", t)
+        else:
+            op.live_since = None
+        return True
+    if op.phase == "settle":
+        if since >= op.settle_s:
+            op._enter("approach", t)
+        return True
+    return False
+
+
 # ----------------------------------------------------------------------------- the wipe scene
 @dataclass(frozen=True)
 class WipeScene:
@@ -104,23 +142,11 @@ class WipeScene:
     def from_episode(cls, path: Path | str) -> "WipeScene":
         """The scene at the start of a simulated `wipe` episode (a context episode): its first
         /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
-        from hw_core.data.episode_reader import read_episode
         from hw_core.sim.tasks.wipe import BOARD_HALF_M
 
-        ep = read_episode(path)
-        try:
-            _, state = next(ep.messages("/sim/object_state"))
-            _, command = next(ep.messages("/follower/cmd"))
-        except (KeyError, StopIteration):
-            raise ValueError(f"{path}: not a simulated episode with /sim/object_state and /follower/cmd "
-                             f"(make one with `hapticworld sim context --task wipe`)") from None
-        if state.get("task") != "wipe":
-            raise ValueError(f"{path}: a {state.get('task')!r} episode, not wipe")
-        poses = np.asarray(state["poses"], float).reshape(len(state["names"]), 7)  # x y z qw qx qy qz
-        by_name = dict(zip(state["names"], poses))
+        by_name, home = scene_start(path, "wipe")
         marks = np.array([p[:2] for name, p in by_name.items() if name.startswith("mark_")])
-        return cls(home=np.asarray(command["q"], float), surface_z=float(by_name["board"][2] + BOARD_HALF_M[2]),
-                   marks_xy=marks)
+        return cls(home=home, surface_z=float(by_name["board"][2] + BOARD_HALF_M[2]), marks_xy=marks)
 
 
 def plan_lanes(marks_xy: np.ndarray, pad_long_axis_xy, start_xy, passes: int = 2,
@@ -274,17 +300,7 @@ class FeelingWipe:
 
     def _step(self, t: float, dt: float, q: np.ndarray, felt_torque: np.ndarray) -> np.ndarray:
         since = t - self.phase_since
-        if self.phase == "wait":
-            if arm_is_live(felt_torque, self.gravity(q)):
-                self.live_since = t if self.live_since is None else self.live_since
-                if t - self.live_since >= 0.3:  # held for a moment: not a passing swing
-                    self._enter("settle", t)
-            else:
-                self.live_since = None
-            return self.home
-        if self.phase == "settle":
-            if since >= self.settle_s:
-                self._enter("approach", t)
+        if waited_for_live_arm(self, t, since, felt_torque, q):
             return self.home
         if self.phase == "approach":
             if since >= self.approach_s:
@@ -336,21 +352,9 @@ class MicrowaveScene:
     def from_episode(cls, path: Path | str) -> "MicrowaveScene":
         """The scene at the start of a simulated `microwave` episode (a context episode): its
         first /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
-        from hw_core.data.episode_reader import read_episode
-
-        ep = read_episode(path)
-        try:
-            _, state = next(ep.messages("/sim/object_state"))
-            _, command = next(ep.messages("/follower/cmd"))
-        except (KeyError, StopIteration):
-            raise ValueError(f"{path}: not a simulated episode with /sim/object_state and /follower/cmd "
-                             f"(make one with `hapticworld sim context --task microwave`)") from None
-        if state.get("task") != "microwave":
-            raise ValueError(f"{path}: a {state.get('task')!r} episode, not microwave")
-        poses = np.asarray(state["poses"], float).reshape(len(state["names"]), 7)  # x y z qw qx qy qz
-        cabinet = dict(zip(state["names"], poses))["microwave"]
-        return cls(home=np.asarray(command["q"], float), hinge=cabinet[:3].copy(),
-                   yaw=float(2.0 * math.atan2(cabinet[6], cabinet[3])))
+        by_name, home = scene_start(path, "microwave")
+        cabinet = by_name["microwave"]
+        return cls(home=home, hinge=cabinet[:3].copy(), yaw=float(2.0 * math.atan2(cabinet[6], cabinet[3])))
 
 
 @dataclass(frozen=True)
@@ -514,17 +518,7 @@ class FeelingMicrowave:
     def _step(self, t: float, dt: float, felt: np.ndarray) -> np.ndarray:
         since = t - self.phase_since
         feels = self.feedback_on   # with feedback off it knows a squeeze not felt says nothing
-        if self.phase == "wait":
-            if arm_is_live(felt, self.gravity(self.q_target)):
-                self.live_since = t if self.live_since is None else self.live_since
-                if t - self.live_since >= 0.3:
-                    self._enter("settle", t)
-            else:
-                self.live_since = None
-            return self.home
-        if self.phase == "settle":
-            if since >= self.settle_s:
-                self._enter("approach", t)
+        if waited_for_live_arm(self, t, since, felt, self.q_target):
             return self.home
         if self.phase == "approach":
             goal = self._with_gripper(self.path.before(self.aim), self.open_rad)
@@ -606,24 +600,14 @@ class BoxScene:
     def from_episode(cls, path: Path | str) -> "BoxScene":
         """The scene at the start of a simulated `box_pivot` episode (a context episode): its
         first /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
-        from hw_core.data.episode_reader import read_episode
         from hw_core.sim.tasks.box_pivot import BOX_HALF_M
 
-        ep = read_episode(path)
-        try:
-            _, state = next(ep.messages("/sim/object_state"))
-            _, command = next(ep.messages("/follower/cmd"))
-        except (KeyError, StopIteration):
-            raise ValueError(f"{path}: not a simulated episode with /sim/object_state and /follower/cmd "
-                             f"(make one with `hapticworld sim context --task box_pivot`)") from None
-        if state.get("task") != "box_pivot":
-            raise ValueError(f"{path}: a {state.get('task')!r} episode, not box_pivot")
-        poses = np.asarray(state["poses"], float).reshape(len(state["names"]), 7)  # x y z qw qx qy qz
-        box = dict(zip(state["names"], poses))["box"]
+        by_name, home = scene_start(path, "box_pivot")
+        box = by_name["box"]
         yaw = 2.0 * math.atan2(box[6], box[3])
         u = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         pivot = box[:3] + u * BOX_HALF_M[0] - np.array([0.0, 0.0, BOX_HALF_M[2]])
-        return cls(home=np.asarray(command["q"], float), pivot=pivot, push_direction=u)
+        return cls(home=home, pivot=pivot, push_direction=u)
 
 
 class PivotPath:
@@ -736,17 +720,7 @@ class FeelingPivot:
 
     def _step(self, t: float, dt: float, felt: np.ndarray) -> np.ndarray:
         since = t - self.phase_since
-        if self.phase == "wait":
-            if arm_is_live(felt, self.gravity(self.q_target)):
-                self.live_since = t if self.live_since is None else self.live_since
-                if t - self.live_since >= 0.3:
-                    self._enter("settle", t)
-            else:
-                self.live_since = None
-            return self.home
-        if self.phase == "settle":
-            if since >= self.settle_s:
-                self._enter("approach", t)
+        if waited_for_live_arm(self, t, since, felt, self.q_target):
             return self.home
         if self.phase == "approach":       # above the start, then down behind the face
             half = self.approach_s / 2
