@@ -491,6 +491,10 @@ class TaskConfig:
         if hand.script == "feel_microwave":
             if not (hand.grip_felt_nm > 0 and hand.pull_max_n > 0):
                 bad("[leader.hand] grip_felt_nm / pull_max_n", "both must be > 0")
+            gripper_clamp = self.safety.torque_clamp_nm[-1]
+            if hand.grip_felt_nm >= gripper_clamp:
+                bad("[leader.hand] grip_felt_nm", f"{hand.grip_felt_nm} N·m: the felt gripper torque is clamped at "
+                                                  f"{gripper_clamp:g} ([safety] torque_clamp_nm): it could never be felt")
             if not 45.0 < hand.open_deg <= 95.0:
                 bad("[leader.hand] open_deg", f"{hand.open_deg}: allowed (45, 95] deg (success is 45)")
             return
@@ -498,9 +502,10 @@ class TaskConfig:
         if len(band) != 2 or not 0 <= band[0] <= hand.feel_target_n <= band[1]:
             bad("[leader.hand] feel_band_n", f"{band}: [low, high] with 0 ≤ low ≤ feel_target_n "
                                             f"({hand.feel_target_n:g}) ≤ high")
-        if not -0.005 <= hand.planned_depth_m <= 0.025:
-            bad("[leader.hand] planned_depth_m", f"{hand.planned_depth_m}: allowed [-0.005, 0.025] m")
-        if not 1 <= hand.wipe_passes <= 6:
+        deepest = 0.03 if hand.script == "feel_box_pivot" else 0.025     # PressFeel.max_depth_m of each
+        if not -0.005 <= hand.planned_depth_m <= deepest:
+            bad("[leader.hand] planned_depth_m", f"{hand.planned_depth_m}: allowed [-0.005, {deepest:g}] m")
+        if hand.script == "feel_wipe" and not 1 <= hand.wipe_passes <= 6:
             bad("[leader.hand] wipe_passes", f"{hand.wipe_passes}: allowed 1 … 6")
 
     def resolve(self, path: str) -> Path:

@@ -136,6 +136,17 @@ def test_it_waits_while_the_door_resists_too_much(world, context):
     assert op.angle > angle + np.radians(10.0)
 
 
+def test_the_second_aims_arc_stays_further_in_as_the_door_turns(world, context):
+    from hw_core.sim.tasks.microwave import MicrowaveTask
+
+    op = FeelingMicrowave(MicrowaveScene.from_episode(context), ik=world.ik)
+    path, tip = op.path, MicrowaveTask().tool.tip_offset
+    assert np.allclose(path.at(0.0, 1)[:7], path.grasp(1)[:7], atol=1e-3)
+    for angle in (0.3, 0.9):
+        apart = world.ik.point(path.at(angle, 1), tip) - world.ik.point(path.at(angle, 0), tip)
+        assert np.linalg.norm(apart) == pytest.approx(0.015, abs=0.002)
+
+
 def test_it_is_chosen_by_config_and_told_the_feedback():
     from hw_core.arm.device import emulated_plant
 
@@ -150,6 +161,8 @@ def test_it_is_chosen_by_config_and_told_the_feedback():
     ('script = "feel_microwave"', r"\[leader.hand\] scene_episode: script feel_microwave needs"),
     ('script = "feel_microwave"\nscene_episode = "data/episodes/microwave_context.mcap"\nopen_deg = 30.0',
      r"\[leader.hand\] open_deg: 30.0: allowed \(45, 95\]"),
+    ('script = "feel_microwave"\nscene_episode = "data/episodes/microwave_context.mcap"\ngrip_felt_nm = 1.0',
+     r"\[leader.hand\] grip_felt_nm: 1.0 N·m: the felt gripper torque is clamped at 1"),
     ('script = "feel_microwave"\nscene_episode = "data/episodes/microwave_context.mcap"\nfeedback_on = false',
      r"\[leader.hand\] feedback_on: filled in from \[feedback\] enabled"),
 ])

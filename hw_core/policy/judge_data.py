@@ -12,11 +12,12 @@ are chosen to reach and pass it, and to show many frames just short of it:
 
 `microwave` has its own two: `solve` (a play operator whose only motion, while the door is
 short of open, is a grasp and a pull to 55–95°, then a release; then play goes on) and
-`pre_opened` (the door set at reset to an angle drawn from 0–100°, at rest, then play: its
+`pre_opened` (the door set at reset to an angle drawn from 0–97°, at rest, then play: its
 spring swings it shut, through the success angle, unless play catches it). `box_pivot` has
 `solve` (the play operator's full pivot, closed loop on the box's tilt, again while the box is
-not up) and `pre_upright` (the box set at reset standing on its far end against the lip, then
-play, which pushes it over now and then). `kettlebell` has play alone.
+not up) and `pre_upright` (the box stood upright at reset in front of the lip — not quite where
+a pivot leaves it, beyond the lip and leaning on it: the box_pivot judge's card — then play,
+which pushes it over now and then). `kettlebell` has play alone.
 
 Episode i of a run with `seed` starts from `episode_seed(seed, i)` (as `sim play`), its
 scenario drawn from the same seed, so a seed's frames are the same every time, and the seed's
@@ -44,7 +45,7 @@ from hw_core.sim.episodes import JPEG_QUALITY  # the camera's, as everything the
 SCENARIOS = ("solve", "pre_erased", "pre_opened", "pre_upright", "play")
 STEPS = {name: 200 for name in SCENARIOS}    # 20 s each at 10 Hz
 RENDER_SIZE = 128                                          # what the camera records
-DATA_VERSION = 1                                           # bump when the frames change
+DATA_VERSION = 2                                           # bump when the frames change (2: microwave and box_pivot scenarios)
 
 
 class JudgeDataError(RuntimeError):
@@ -164,8 +165,8 @@ def box_solver(world, seed: int):
 
 
 def stand_box(world) -> None:
-    """Stand a `box_pivot` world's box upright on its far end face, against the lip (the
-    success geometry), at rest."""
+    """Stand a `box_pivot` world's box upright, at rest, in front of the lip (a success pose,
+    though a pivot leaves the box beyond the lip, leaning on it)."""
     from hw_core.sim.tasks.base import set_free_pose
     from hw_core.sim.tasks.box_pivot import BOX_HALF_M
 

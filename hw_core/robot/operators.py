@@ -379,12 +379,12 @@ class DoorPath:
     """Joint positions of the grasp and the pull, precomputed by IK (the tool held pointing as
     the play operator holds it), so that the hand script, called at the plant's 1 kHz, does
     only arithmetic: `before(k)` the standoff in front of grasp point k, `grasp(k)` the grasp
-    point k (k = 0 aimed at the bar, k = 1 the second try, `reach_m` further in), and `at(a)`
-    the tip on the handle's arc with the door open by a [rad]."""
+    point k (k = 0 aimed at the bar, k = 1 the second try, `reach_m` further in), and `at(a, k)`
+    the tip on the arc grasp point k takes with the door open by a [rad]."""
 
     def __init__(self, ik, scene: MicrowaveScene, tool, *, standoff_m: float = 0.08, reach_m: float = 0.015,
                  max_rad: float = 1.7, spacing_rad: float = 0.02):
-        from hw_core.sim.tasks.microwave import handle_position
+        from hw_core.sim.tasks.microwave import door_rotation, handle_position
 
         self.ik, self.tool = ik, tool
         self.approach = np.asarray(tool.direction, float) / np.linalg.norm(tool.direction)
@@ -398,11 +398,14 @@ class DoorPath:
             self._before.append(solve(home, tip - self.approach * standoff_m))
             self._grasp.append(solve(self._before[-1], tip))
         self.angles = np.arange(0.0, max_rad + 1e-9, spacing_rad)
-        self.q = np.zeros((len(self.angles), N_JOINTS))
-        q = self._grasp[0]
-        for i, a in enumerate(self.angles):
-            q = solve(q, handle_position(scene.hinge, scene.yaw, float(a)), 60 if i == 0 else 20)
-            self.q[i] = q
+        self.q = np.zeros((2, len(self.angles), N_JOINTS))
+        for k in range(2):           # the grasp point turns with the door: its offset turns too
+            q = self._grasp[k]
+            for i, a in enumerate(self.angles):
+                turn = door_rotation(scene.yaw, float(a)) @ door_rotation(scene.yaw, 0.0).T
+                offset = turn @ (self.approach * reach_m * k)
+                q = solve(q, handle_position(scene.hinge, scene.yaw, float(a)) + offset, 60 if i == 0 else 20)
+                self.q[k, i] = q
         self.hinge, self.yaw = scene.hinge, scene.yaw
 
     def before(self, k: int) -> np.ndarray:
@@ -411,18 +414,17 @@ class DoorPath:
     def grasp(self, k: int) -> np.ndarray:
         return self._grasp[k].copy()
 
-    def at(self, angle_rad: float) -> np.ndarray:
-        """q (8,) on the arc at this door angle (the gripper column is the IK's: set it)."""
+    def at(self, angle_rad: float, aim: int = 0) -> np.ndarray:
+        """q (8,) on grasp point `aim`'s arc at this door angle (the gripper column is the IK's: set it)."""
         i = float(np.interp(angle_rad, self.angles, np.arange(len(self.angles))))
         k = min(int(i), len(self.angles) - 2)
         f = i - k
-        return self.q[k] + f * (self.q[k + 1] - self.q[k])
+        return self.q[aim, k] + f * (self.q[aim, k + 1] - self.q[aim, k])
 
-    def pull_direction(self, angle_rad: float, radius_m: float) -> np.ndarray:
+    def pull_direction(self, angle_rad: float, radius_m: float, aim: int = 0) -> np.ndarray:
         """dq/d(handle travel) at this angle (8,) [rad/m]: the arc's dq/da over the handle's radius."""
-        h = 0.01
-        return (self.at(angle_rad + h) - self.at(max(0.0, angle_rad - h))) / ((angle_rad + h - max(0.0, angle_rad - h))
-                                                                             * radius_m)
+        lo, hi = max(0.0, angle_rad - 0.01), angle_rad + 0.01
+        return (self.at(hi, aim) - self.at(lo, aim)) / ((hi - lo) * radius_m)
 
     def back_from(self, q: np.ndarray, back_m: float = 0.08) -> np.ndarray:
         """q with the tip backed off `back_m` against the approach (one IK solve: once per episode)."""
@@ -441,7 +443,7 @@ class FeelingMicrowave:
     reaches further in (DoorPath's `reach_m`) and closes again; when the squeeze goes while it
     pulls (the bar slipped out) it opens and takes the handle again where it aimed (either
     once). While pulling, a resistance above
-    `feel.pull_max_n` makes it wait for the door to give. With feedback off (`feedback_on`
+    `feel.pull_max_n` makes it wait for the door to give (at most `max_hold_s`, then it pulls on). With feedback off (`feedback_on`
     False: it is told, as a person is) it feels nothing: it closes fully, waits `blind_wait_s`
     to be sure of the grip, and pulls at the same speed. Phases: wait → settle → approach → reach → close → (regrasp → reach →
     close) → pull → hold → release → back → home → done."""
@@ -454,7 +456,8 @@ class FeelingMicrowave:
                  approach_s: float = 2.5, reach_s: float = 1.0, close_s: float = 1.0, blind_wait_s: float = 1.0,
                  pull_deg_s: float = 30.0, hold_s: float = 0.5, release_s: float = 0.5, back_s: float = 1.0,
                  home_s: float = 2.0, open_rad: float = -0.8, closed_rad: float = 0.0,
-                 feel_time_constant_s: float = 0.1, feedback_on: bool = True, gravity=None, ik=None,
+                 feel_time_constant_s: float = 0.1, feedback_on: bool = True, max_hold_s: float = 2.0,
+                 gravity=None, ik=None,
                  path: DoorPath | None = None, trace: list | None = None):
         from hw_core.sim.ik import TcpIK
         from hw_core.sim.tasks.microwave import HANDLE_IN_DOOR, MicrowaveTask
@@ -479,6 +482,8 @@ class FeelingMicrowave:
         self.aim = 0                    # 0: at the bar as seen; 1: further in (after closing on nothing)
         self.grip_felt = False
         self.lost_for_s = 0.0           # how long the felt squeeze has been gone while pulling
+        self.held_for_s = 0.0           # how long the pull has waited on the resistance
+        self.max_hold_s = max_hold_s
         self.angle = 0.0                # rad, how far it has pulled the door along the arc
         self.squeeze_nm = 0.0           # the felt squeeze on the trigger, as perceived (low-passed)
         self.resist_n = 0.0             # the felt resistance to the pull, as perceived
@@ -504,7 +509,7 @@ class FeelingMicrowave:
         # squeezing the trigger against the bar: the world pushes it back open (toward -q)
         self.squeeze_nm += k * (-felt[N_ARM] - self.squeeze_nm)
         if self.phase == "pull":
-            resist = pushback_n(felt, self.path.pull_direction(self.angle, self.radius_m))
+            resist = pushback_n(felt, self.path.pull_direction(self.angle, self.radius_m, self.aim))
             self.resist_n += k * (resist - self.resist_n)
         previous = self.q_target
         self.q_target = self._step(t, dt, felt)
@@ -553,13 +558,16 @@ class FeelingMicrowave:
                 self.lost_for_s += dt     # the squeeze is gone: the bar slipped out of the fingers
                 if self.lost_for_s >= 0.2 and self.attempt == 0:
                     self.attempt, self.grip_felt, self.angle = 1, False, 0.0   # again, at the same aim
+                    self.resist_n, self.lost_for_s = 0.0, 0.0
                     self._enter("regrasp", t)
                     return self._from
             else:
                 self.lost_for_s = 0.0
-            if not (feels and self.resist_n > self.feel.pull_max_n):
+            holding = feels and self.resist_n > self.feel.pull_max_n
+            self.held_for_s = self.held_for_s + dt if holding else 0.0
+            if not holding or self.held_for_s > self.max_hold_s:   # the door does not give: pull on
                 self.angle = min(self.angle + self.pull_rad_s * dt, math.radians(self.feel.open_deg))
-            out = self._with_gripper(self.path.at(self.angle), self.closed_rad)
+            out = self._with_gripper(self.path.at(self.angle, self.aim), self.closed_rad)
             if self.angle >= math.radians(self.feel.open_deg):
                 self._enter("hold", t, out)
             return out
@@ -666,7 +674,8 @@ class FeelingPivot:
                  *, settle_s: float = 3.0, approach_s: float = 2.5, standoff_m: float = 0.04,
                  touch_m_s: float = 0.02, turn_deg_s: float = 20.0, stop_deg: float = 78.0,
                  lift_s: float = 1.0, home_s: float = 2.0, feel_time_constant_s: float = 0.1,
-                 gravity=None, ik=None, path: PivotPath | None = None, trace: list | None = None):
+                 max_hold_s: float = 2.0, gravity=None, ik=None, path: PivotPath | None = None,
+                 trace: list | None = None):
         from hw_core.sim.ik import TcpIK
         from hw_core.sim.tasks.box_pivot import BoxPivotTask
 
@@ -688,6 +697,8 @@ class FeelingPivot:
         self.felt_n = 0.0
         self.felt_contact = False
         self.gone_for_s = 0.0           # how long the push-back has been gone past stop_deg
+        self.held_for_s = 0.0           # how long the turn has waited on too strong a push-back
+        self.max_hold_s = max_hold_s
         self.at_limit_for_s = 0.0
         self.q_target = self.home.copy()
         self._from = self.home.copy()
@@ -743,7 +754,9 @@ class FeelingPivot:
             # felt: it turns on until the box gives (it falls onto its end past the balance and
             # the push-back goes); blind: to stop_deg, where the box it saw would have fallen
             limit = math.pi / 2 if self.felt_contact else self.stop_rad
-            if not (self.felt_contact and self.felt_n > self.feel.high_n):
+            holding = self.felt_contact and self.felt_n > self.feel.high_n
+            self.held_for_s = self.held_for_s + dt if holding else 0.0
+            if not holding or self.held_for_s > self.max_hold_s:   # the box does not give: turn on
                 self.theta = min(self.theta + self.turn_rad_s * dt, limit)
             gone = self.felt_contact and self.theta >= self.stop_rad and self.felt_n < self.feel.low_n / 2
             self.gone_for_s = self.gone_for_s + dt if gone else 0.0
