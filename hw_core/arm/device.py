@@ -94,43 +94,43 @@ def operator_hand(arm: ArmSection) -> OperatorHand | None:
     return OperatorHand(script, stiffness=list(hand.stiffness) or None, damping=list(hand.damping) or None)
 
 
-def feeling_wipe(hand, home):
-    """The feeling wipe operator of [leader.hand] (script "feel_wipe"), starting at `home`."""
+def seen_scene(scene_class, hand, home):
+    """The scene a feeling operator saw: `scene_class.from_episode` of [leader.hand]
+    scene_episode (relative to the repository root), with the arm at the hand's `home`."""
+    from dataclasses import replace
+
     from hw_core.paths import REPO_ROOT
-    from hw_core.robot.operators import FeelingWipe, PressFeel, WipeScene
 
     path = Path(hand.scene_episode).expanduser()
-    scene = WipeScene.from_episode(path if path.is_absolute() else REPO_ROOT / path)
-    scene = WipeScene(home=np.asarray(home, float), surface_z=scene.surface_z, marks_xy=scene.marks_xy)
+    scene = scene_class.from_episode(path if path.is_absolute() else REPO_ROOT / path)
+    return replace(scene, home=np.asarray(home, float))
+
+
+def feeling_wipe(hand, home):
+    """The feeling wipe operator of [leader.hand] (script "feel_wipe"), starting at `home`."""
+    from hw_core.robot.operators import FeelingWipe, PressFeel, WipeScene
+
     feel = PressFeel(target_n=hand.feel_target_n, low_n=hand.feel_band_n[0], high_n=hand.feel_band_n[1],
                      planned_depth_m=hand.planned_depth_m)
-    return FeelingWipe(scene, feel, passes=hand.wipe_passes, settle_s=hand.press_start_s)
+    return FeelingWipe(seen_scene(WipeScene, hand, home), feel, passes=hand.wipe_passes, settle_s=hand.press_start_s)
 
 
 def feeling_microwave(hand, home):
     """The feeling microwave operator of [leader.hand] (script "feel_microwave"), starting at `home`."""
-    from hw_core.paths import REPO_ROOT
     from hw_core.robot.operators import FeelingMicrowave, MicrowaveScene, PullFeel
 
-    path = Path(hand.scene_episode).expanduser()
-    scene = MicrowaveScene.from_episode(path if path.is_absolute() else REPO_ROOT / path)
-    scene = MicrowaveScene(home=np.asarray(home, float), hinge=scene.hinge, yaw=scene.yaw)
     feel = PullFeel(grip_felt_nm=hand.grip_felt_nm, pull_max_n=hand.pull_max_n, open_deg=hand.open_deg)
-    return FeelingMicrowave(scene, feel, settle_s=hand.press_start_s,
+    return FeelingMicrowave(seen_scene(MicrowaveScene, hand, home), feel, settle_s=hand.press_start_s,
                             feedback_on=hand.feedback_on is not False)
 
 
 def feeling_pivot(hand, home):
     """The feeling box_pivot operator of [leader.hand] (script "feel_box_pivot"), starting at `home`."""
-    from hw_core.paths import REPO_ROOT
     from hw_core.robot.operators import BoxScene, FeelingPivot, PressFeel
 
-    path = Path(hand.scene_episode).expanduser()
-    scene = BoxScene.from_episode(path if path.is_absolute() else REPO_ROOT / path)
-    scene = BoxScene(home=np.asarray(home, float), pivot=scene.pivot, push_direction=scene.push_direction)
     feel = PressFeel(target_n=hand.feel_target_n, low_n=hand.feel_band_n[0], high_n=hand.feel_band_n[1],
                      planned_depth_m=hand.planned_depth_m, min_depth_m=-0.005, max_depth_m=0.03)
-    return FeelingPivot(scene, feel, settle_s=hand.press_start_s)
+    return FeelingPivot(seen_scene(BoxScene, hand, home), feel, settle_s=hand.press_start_s)
 
 
 def emulated_plant(role: str, arm: ArmSection, mount: str) -> PinocchioArmPlant:
