@@ -70,6 +70,23 @@ def test_train_both_stages_resume_and_eval(workspace, capsys):
                 "--head-reads-command"]) == 2
     assert "a resumed run keeps its head" in capsys.readouterr().err
 
+    # Own context: a fine-tuning whose windows are partly the model's rollout, recorded in its config and
+    # kept by a resumed run; an --init run from it starts on recorded context again.
+    own = root / "own"
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(own), "--cache-dir", str(cache),
+                "--init", str(out / "model.pt"), "--steps", "2", "--own-context", "2",
+                "--own-context-fraction", "1"]) == 0
+    assert read_checkpoint(own / "model.pt")["config"]["train_dynamics"]["own_context_frames"] == 2
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(own), "--cache-dir", str(cache),
+                "--resume", str(own / "dynamics.pt"), "--steps", "3"]) == 0
+    assert read_checkpoint(own / "dynamics.pt")["config"]["train_dynamics"]["own_context_frames"] == 2
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(root / "own2"), "--cache-dir", str(cache),
+                "--init", str(own / "model.pt"), "--steps", "1"]) == 0
+    assert read_checkpoint(root / "own2" / "model.pt")["config"]["train_dynamics"]["own_context_frames"] == 0
+    assert run(["train", "dynamics", *common, "--steps", "7", "--resume", str(out / "dynamics.pt"),
+                "--own-context", "10"]) == 2
+    assert "own_context_frames" in capsys.readouterr().err
+
     # A readout refit: a new, wider head trained alone; the trunk stays the model's, bit for bit.
     refit = root / "refit"
     assert run(["train", "dynamics", "--data", str(data), "--out", str(refit), "--cache-dir", str(cache),

@@ -3,6 +3,8 @@ fixed synthetic batch lower both losses, and a saved model predicts exactly what
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -154,3 +156,65 @@ def test_learning_rate_warms_up_then_stays_or_anneals_over_the_run():
     assert anneal(50) == 1.0 and abs(anneal(100) - 0.55) < 1e-9 and abs(anneal(150) - 0.1) < 1e-9
     values = [anneal(i) for i in range(50, 151)]
     assert all(a >= b for a, b in zip(values, values[1:]))  # never rises while annealing
+
+
+def test_own_context_is_the_runners_rollout_from_the_recorded_frames_before_it():
+    """`--own-context K`: the K newest context frames trained on are what a run-time step
+    would have made from the recorded frames before them — the same latents as
+    WorldModelRunner with the same noise — and the newest frame (the target) stays recorded."""
+    from hw_core.model.dynamics import command_features
+
+    cfg = micro_config()
+    torch.manual_seed(2)
+    model = fill_zero_branches(WorldModel(cfg), seed=2).eval()
+    own = 3
+    frames, size = cfg.window, cfg.dynamics.latent_size
+    g = torch.Generator().manual_seed(4)
+    latents = torch.nn.functional.normalize(torch.randn(1, frames + own, 4, size, size, generator=g), dim=2)
+    commands_q = torch.randn(frames + own, 8, generator=g) * 0.3                      # rad, from rest
+    features = command_features(model.norm.actions(commands_q), cfg.dynamics.action_history,
+                                cfg.data.rate_hz)[None]                              # (1, T+K, 8·H)
+    objective = DynamicsObjective(model.dynamics, model.schedule, cfg.dynamics, window=frames,
+                                  own_context_frames=own)
+    made = objective.own_context(latents, features, torch.Generator().manual_seed(cfg.seed))
+
+    runner = WorldModelRunner(model, keep_context_features=False)
+    runner.set_context_latents(latents[0, :frames - 1], commands_q[:frames - 1])
+    for k in range(own):
+        latent, _ = runner.step(commands_q[frames - 1 + k].numpy())
+        torch.testing.assert_close(made[0, frames - 1 + k], latent, rtol=1e-4, atol=1e-5)
+        assert not torch.allclose(made[0, frames - 1 + k], latents[0, frames - 1 + k])
+    torch.testing.assert_close(made[0, :frames - 1], latents[0, :frames - 1])          # recorded before
+    torch.testing.assert_close(made[0, -1], latents[0, -1])                            # the target
+
+
+def test_training_on_own_context_scores_windows_of_the_models_length():
+    """With own context the loss is taken on the last T frames of a T+K batch (the newest
+    recorded), and a batch of T frames — validation's — is scored on recorded context as
+    without the option."""
+    cfg = micro_config()
+    torch.manual_seed(0)
+    model = fill_zero_branches(WorldModel(cfg))
+    own = 2
+    latents, actions, torques = synthetic_window(dataclasses.replace(cfg, data=dataclasses.replace(
+        cfg.data, window=cfg.window + own)))
+    plain = DynamicsObjective(model.dynamics, model.schedule, cfg.dynamics, window=cfg.window)
+    every = DynamicsObjective(model.dynamics, model.schedule, cfg.dynamics, window=cfg.window,
+                              own_context_frames=own, own_context_fraction=1.0)
+    none = DynamicsObjective(model.dynamics, model.schedule, cfg.dynamics, window=cfg.window,
+                             own_context_frames=own, own_context_fraction=0.0)
+    last = (latents[:, own:], actions[:, own:], torques[:, own:])
+
+    def loss(objective, batch):
+        torch.manual_seed(7)
+        return objective(*batch)["loss"]
+
+    # Fraction 0: the last T frames as recorded, the same loss as the plain objective on them.
+    torch.testing.assert_close(loss(none, (latents, actions, torques)), loss(plain, last))
+    # Validation's T-frame batches: recorded context whatever the option.
+    torch.testing.assert_close(loss(every, last), loss(plain, last))
+    # Fraction 1: the context differs, so the loss does, and gradients still flow.
+    rolled = loss(every, (latents, actions, torques))
+    assert not torch.allclose(rolled, loss(plain, last))
+    rolled.backward()
+    assert sum(float(p.grad.abs().sum()) for p in model.dynamics.torque_head.parameters()) > 0

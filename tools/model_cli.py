@@ -40,6 +40,7 @@ def cmd_train(args) -> int:
                      torque_head=not args.no_torque_head, head_reads_command=args.head_reads_command,
                      head_reads_command_features=args.head_reads_command_features,
                      torque_hidden=args.torque_hidden, head_only=args.head_only,
+                     own_context_frames=args.own_context, own_context_fraction=args.own_context_fraction,
                      cache_dir=args.cache_dir, device=args.device)
     except (ModelConfigError, DatasetError, TrainingError, ModelFileError) as exc:
         return _error(str(exc))
@@ -125,6 +126,13 @@ def register(sub) -> None:
     train.add_argument("--head-only", action="store_true",
                        help="dynamics, with --init: train only the torque head, on the frozen trunk (a readout "
                             "refit: the trunk's forward pass, no backward through it)")
+    train.add_argument("--own-context", type=int, metavar="K",
+                       help="dynamics: in a fraction of the training windows the newest K context frames are the "
+                            "model's own rollout from the recorded frames before them, as at run time (default 0: "
+                            "recorded context only; a resumed run keeps its own unless given)")
+    train.add_argument("--own-context-fraction", type=float, metavar="F",
+                       help="dynamics: the fraction of training windows whose context is partly rolled out "
+                            "(default 0.5)")
     train.add_argument("--episodes", type=int, default=240, metavar="N",
                        help="head: training episodes rolled out (spread over the folder; default 240)")
     train.add_argument("--segment", type=int, default=50, metavar="N",

@@ -134,6 +134,14 @@ class TrainConfig:
     # Train the torque head alone on the frozen trunk (`train dynamics --init M --head-only`):
     # a readout refit, one forward pass of the trunk a step and no backward through it.
     head_only: bool = False
+    # Stage 2, "own context": the last `own_context_frames` context frames of a fraction
+    # `own_context_fraction` of each batch's windows are the model's own rollout (made without
+    # gradient from the recorded frames before them, exactly as a run-time step makes them)
+    # instead of recorded ones, while the newest frame and every torque target stay recorded. At
+    # run time the context is always the model's own output; a model trained on recorded context
+    # only drifts from what it was trained on (models/tiny4/README.md). 0: recorded context only.
+    own_context_frames: int = 0
+    own_context_fraction: float = 0.5
 
 
 @dataclass
@@ -181,6 +189,12 @@ class ModelConfig:
             bad("data.window", "needs at least one context frame and the newest")
         if not 0 < dyn.context_noise_level < dyn.train_context_noise_max <= self.schedule.timesteps:
             bad("dynamics.context_noise_level", "must lie in (0, train_context_noise_max)")
+        own = self.train_dynamics
+        if not 0 <= own.own_context_frames < self.data.window:
+            bad("train_dynamics.own_context_frames", f"{own.own_context_frames}: must lie in [0, window − 1 = "
+                f"{self.data.window - 1}] (it replaces context frames, never the newest)")
+        if not 0.0 <= own.own_context_fraction <= 1.0:
+            bad("train_dynamics.own_context_fraction", f"{own.own_context_fraction}: a fraction of the batch, in [0, 1]")
         for level in (*dyn.linear_attention_levels, *dyn.spatial_attention_levels,
                       *dyn.temporal_attention_levels):
             if not 0 <= level < len(dyn.mult):

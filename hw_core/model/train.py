@@ -35,7 +35,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.nn.parallel import DistributedDataParallel
 
-from hw_core.model.config import DynamicsConfig, ModelConfig, TrainConfig
+from hw_core.model.autoencoder import l2_normalise
+from hw_core.model.config import DynamicsConfig, ModelConfig, ModelConfigError, TrainConfig
 from hw_core.model.dataset import PlayDataset, episode_digests, frames_to_tensor_layout
 from hw_core.model.dynamics import command_features
 from hw_core.model.progress import ProgressBar, plot_learning_curves
@@ -75,17 +76,61 @@ class DynamicsObjective(nn.Module):
     the newest frame gets a (t, s) pair of the dynamics' step grid (one step: T-1 → 0).
     L_dyn: MSE of G(x_t, t, s) against x_s (same ε) on the newest frame.
     L_τ: MSE of the normalised torques at every frame of the window.
+
+    With own_context_frames = K > 0 the training batches hold T + K frames (validation's
+    hold T, scored on recorded context as without it): for a fraction of the windows the model first rolls out K frames from the recorded ones before them (no
+    gradient, as a run-time step does), and the window trained on is the last T frames, whose
+    newest K context frames are then the model's own (`own_context`).
     """
 
-    def __init__(self, dynamics: nn.Module, schedule: NoiseSchedule, cfg: DynamicsConfig, torque_weight: float = 1.0):
+    def __init__(self, dynamics: nn.Module, schedule: NoiseSchedule, cfg: DynamicsConfig, torque_weight: float = 1.0,
+                 window: int = 10, own_context_frames: int = 0, own_context_fraction: float = 0.5):
         super().__init__()
         self.dynamics = dynamics
         self.schedule = schedule
         self.cfg = cfg
         self.torque_weight = torque_weight
+        self.window = window
+        self.own_context_frames = own_context_frames
+        self.own_context_fraction = own_context_fraction
+
+    @torch.no_grad()
+    def own_context(self, latents: torch.Tensor, actions: torch.Tensor,
+                    generator: torch.Generator | None = None) -> torch.Tensor:
+        """latents (B, T+K, C, h, w) recorded → the same with frames T-1 … T+K-2 replaced by
+        the model's rollout from frames 0 … T-2: each made from pure noise by the sampling
+        grid, its context labelled context_noise_level without noise, and re-normalised, as
+        `WorldModelRunner.step` makes a frame. Frame T+K-1 (the newest of the last window)
+        stays recorded: it is the target."""
+        b, total = latents.shape[:2]
+        frames = total - self.own_context_frames
+        levels = self.schedule.grid(self.cfg.sample_steps)
+        out = latents.clone()
+        for k in range(self.own_context_frames):
+            window = out[:, k:k + frames].clone()                              # (B, T, C, h, w)
+            x = self.schedule.noise_like(torch.empty(window[:, -1].shape), generator).to(latents.device)
+            for t_level, s_level in zip(levels[:-1], levels[1:]):
+                window[:, -1] = x
+                t = torch.full((b, frames), self.cfg.context_noise_level, dtype=torch.long, device=latents.device)
+                s = t.clone()
+                t[:, -1], s[:, -1] = t_level, s_level
+                v, _ = self.dynamics(window, t, s, actions[:, k:k + frames])
+                x = self.schedule.consistency(x, t[:, -1], s[:, -1], v[:, -1].float())
+            out[:, k + frames - 1] = l2_normalise(x, dim=1)
+        return out
 
     def forward(self, latents: torch.Tensor, actions: torch.Tensor, torques: torch.Tensor) -> dict[str, torch.Tensor]:
-        # latents (B, T, C, h, w) clean; actions, torques (B, T, 8) normalised
+        # latents (B, T[+K], C, h, w) clean; actions (B, T[+K], 8·history), torques (B, T[+K], 8) normalised
+        if latents.shape[1] > self.window:
+            b = latents.shape[0]
+            own = (torch.rand(b, device=latents.device) < self.own_context_fraction
+                   if 0.0 < self.own_context_fraction < 1.0
+                   else torch.full((b,), self.own_context_fraction >= 1.0, device=latents.device))
+            if own.any():
+                latents = latents.clone()
+                latents[own] = self.own_context(latents[own], actions[own])
+            k = self.own_context_frames
+            latents, actions, torques = latents[:, k:], actions[:, k:], torques[:, k:]
         b, frames = latents.shape[:2]
         device = latents.device
         t = torch.randint(1, self.cfg.train_context_noise_max, (b, frames), device=device)
@@ -136,32 +181,34 @@ class WindowBatches:
     """Stage 2: random windows of cached latents with their normalised actions and torques.
 
     latents (N, C, h, w); actions, torques (N, 8) normalised; *_starts: first rows of windows.
+    Training windows are `train_window` long (default `window`; longer where part of the
+    context is rolled out first, see DynamicsObjective), validation windows `window`.
     """
 
     def __init__(self, latents: torch.Tensor, actions: torch.Tensor, torques: torch.Tensor,
                  train_starts: np.ndarray, val_starts: np.ndarray, window: int,
-                 batch_size: int, device: torch.device, seed: int):
+                 batch_size: int, device: torch.device, seed: int, train_window: int | None = None):
+        self.train_window = train_window or window
         if not len(train_starts):
             raise TrainingError(f"no training windows: every training episode is shorter than "
-                                f"{window} steps at the model's rate")
+                                f"{self.train_window} steps at the model's rate")
         self.latents, self.actions, self.torques = latents.to(device), actions.to(device), torques.to(device)
         self.train_starts, self.val_starts = train_starts, val_starts
         self.window, self.batch_size, self.device = window, batch_size, device
         self.rng = np.random.default_rng(seed)
-        self._offsets = torch.arange(window, device=device)
 
-    def _batch(self, starts):
-        rows = torch.as_tensor(starts, device=self.device)[:, None] + self._offsets     # (B, T)
+    def _batch(self, starts, length: int):
+        rows = torch.as_tensor(starts, device=self.device)[:, None] + torch.arange(length, device=self.device)  # (B, T)
         return self.latents[rows], self.actions[rows], self.torques[rows]
 
     def train_batch(self):
-        return self._batch(self.rng.choice(self.train_starts, self.batch_size))
+        return self._batch(self.rng.choice(self.train_starts, self.batch_size), self.train_window)
 
     def val_batches(self, count: int) -> list:
         if not len(self.val_starts):
             return []
         rng = np.random.default_rng(12345)
-        return [self._batch(rng.choice(self.val_starts, self.batch_size)) for _ in range(count)]
+        return [self._batch(rng.choice(self.val_starts, self.batch_size), self.window) for _ in range(count)]
 
 
 # ----------------------------------------------------------------------------- processes
@@ -212,10 +259,13 @@ def setup_distributed(device: str | None = None) -> DistributedContext:
 
 
 # ----------------------------------------------------------------------------- the loop
-def make_objective(model: WorldModel, stage: str) -> nn.Module:
+def make_objective(model: WorldModel, stage: str, train_cfg: TrainConfig | None = None) -> nn.Module:
     if stage == "autoencoder":
         return AutoencoderObjective(model.autoencoder)
-    return DynamicsObjective(model.dynamics, model.schedule, model.cfg.dynamics)
+    train_cfg = train_cfg or model.cfg.train_dynamics
+    return DynamicsObjective(model.dynamics, model.schedule, model.cfg.dynamics,
+                             window=model.cfg.window, own_context_frames=train_cfg.own_context_frames,
+                             own_context_fraction=train_cfg.own_context_fraction)
 
 
 def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, steps: int,
@@ -223,7 +273,7 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
                 show_progress: bool = True) -> dict:
     """Train `stage` of `model` in place up to `steps` optimiser steps; returns the history.
     Writes checkpoints (and model.pt for the dynamics) to `out_dir` on rank 0 (none if None)."""
-    objective = make_objective(model, stage).to(ctx.device)
+    objective = make_objective(model, stage, train_cfg).to(ctx.device)
     if stage == "dynamics" and train_cfg.head_only:
         objective.requires_grad_(False)
         model.dynamics.torque_head.requires_grad_(True)
@@ -365,7 +415,8 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
                  final_lr_fraction: float | None = None, torque_head: bool = True,
                  head_reads_command: bool | None = None, head_reads_command_features: bool | None = None,
                  torque_hidden: int | None = None,
-                 head_only: bool = False, cache_dir: Path | str | None = None,
+                 head_only: bool = False, own_context_frames: int | None = None,
+                 own_context_fraction: float | None = None, cache_dir: Path | str | None = None,
                  device: str | None = None, show_progress: bool = True) -> Path:
     """Everything `hapticworld train` does; returns the checkpoint written."""
     if stage not in STAGES:
@@ -385,7 +436,9 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
             raise TrainingError(f"--init {init}: a stage-1 (autoencoder) checkpoint; give it as --autoencoder")
         cfg = ModelConfig.from_dict(init_payload["config"])  # fine-tuning keeps the model's shapes
         # … but not how that model was trained: whether this run trains the head alone is its own.
-        cfg = dataclasses.replace(cfg, train_dynamics=dataclasses.replace(cfg.train_dynamics, head_only=False))
+        cfg = dataclasses.replace(cfg, train_dynamics=dataclasses.replace(
+            cfg.train_dynamics, head_only=False, own_context_frames=TrainConfig.own_context_frames,
+            own_context_fraction=TrainConfig.own_context_fraction))
         if not torque_head:
             raise TrainingError("--init keeps the model's torque head; --no-torque-head needs a new run")
     if resume is not None:
@@ -425,6 +478,18 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
             raise TrainingError("--head-only trains the torque head of a trained model on its frozen trunk: "
                                 "give the model with --init (a resumed run keeps its setting)")
         cfg = dataclasses.replace(cfg, train_dynamics=dataclasses.replace(cfg.train_dynamics, head_only=True))
+    if own_context_frames is not None or own_context_fraction is not None:
+        # How the context is made in training, not a shape: any dynamics run may set it, a resumed one too.
+        if stage != "dynamics":
+            raise TrainingError("--own-context and --own-context-fraction are for `train dynamics`")
+        own = cfg.train_dynamics
+        cfg = dataclasses.replace(cfg, train_dynamics=dataclasses.replace(
+            own, own_context_frames=own.own_context_frames if own_context_frames is None else own_context_frames,
+            own_context_fraction=own.own_context_fraction if own_context_fraction is None else own_context_fraction))
+        try:
+            cfg.validate()
+        except ModelConfigError as exc:
+            raise TrainingError(f"--own-context: {exc}") from None
     ae_payload = ae_path = None
     if stage == "dynamics" and resume_payload is None and init_payload is None:
         ae_path = Path(autoencoder) if autoencoder is not None else out_dir / "autoencoder.pt"
@@ -506,9 +571,11 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
         actions = episode_command_features(norm.actions(torch.from_numpy(dataset.actions).to(ctx.device)),
                                            dataset, cfg.dynamics.action_history)
         torques = norm.torques(torch.from_numpy(dataset.torques).to(ctx.device))
-        batches = WindowBatches(latents, actions, torques, dataset.window_starts("train", cfg.window),
+        # Training windows reach K frames further back where the context is partly the model's own.
+        train_window = cfg.window + train_cfg.own_context_frames
+        batches = WindowBatches(latents, actions, torques, dataset.window_starts("train", train_window),
                                 dataset.window_starts("val", cfg.window), cfg.window,
-                                train_cfg.batch_size, ctx.device, seed)
+                                train_cfg.batch_size, ctx.device, seed, train_window=train_window)
 
     started = time.monotonic()
     train_stage(model, stage, batches, train_cfg, steps, out_dir, ctx, resume_payload, show_progress)
