@@ -267,7 +267,9 @@ class PlayDataset:
 
     def save_cache(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.stem + ".tmp.npz")
+        # A name of this process's own: two trainings started side by side on the same data build
+        # the same cache at once, and writing one temporary file would interleave them.
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
         np.savez(tmp, frames=self.frames, actions=self.actions, torques=self.torques,
                  lengths=self.lengths, names=np.asarray(self.names, dtype=str),
                  fingerprint=np.asarray(self.fingerprint))
