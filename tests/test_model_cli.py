@@ -350,11 +350,15 @@ def test_eval_reports_arm_joints_whole_episodes_contact_torque_and_the_trunk_abl
     whole = result["whole_episode"]
     assert whole["torque_rmse_nm"] != result["torque_rmse_nm"] and len(whole["torque_nrmse_per_joint_pct"]) == 8
     assert whole["contact"]["torque_rmse_nm"] == pytest.approx(whole["torque_rmse_nm"])
+    # … and its frames 50 steps in (the 7 s episodes are too short for 100 and 150).
+    assert whole["psnr_samples"] == {"50": 3, "100": 0, "150": 0}
+    assert whole["psnr_db"]["50"] > 0 and whole["psnr_db"]["100"] is None
     capsys.readouterr()
     assert run(["eval", *common, "--free-motion", str(free)]) == 0
     table = capsys.readouterr().out
     assert "over the 7 arm joints" in table and "whole episodes, never re-anchored" in table
     assert "contact torque" in table
+    assert "PSNR at  50 steps of whole episodes" in table and "n/a (episodes too short)" in table
 
     # The trunk ablation: the head reads a constant in place of the trunk's features.
     ablated = eval_json(capsys, *common, "--no-whole", "--trunk-mean-from", str(data))

@@ -58,6 +58,8 @@ from hw_core.paths import MODELS
 
 EPISODE_CHOICES = ("held-out", "val", "all")
 HORIZONS = (1, 10, 50)
+# Frame PSNR of whole-episode rollouts (never re-anchored): where a model loses the scene.
+WHOLE_HORIZONS = (50, 100, 150)
 JOINT_NAMES = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6", "joint7", "gripper")
 MIN_PEAK_NM = 0.01
 CONTACT_MIN_PEAK_NM = 0.05   # below it a joint's contact torque is numerical noise, not contact
@@ -221,6 +223,7 @@ def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, epis
 
     segment_series, whole_series, contact_series, whole_contact = [], [], [], []
     psnr_at = {h: [] for h in horizons}
+    whole_psnr_at = {h: [] for h in WHOLE_HORIZONS}
     plot_series = None
     for index, name in enumerate(names):
         ep = dataset.episode(name)
@@ -232,7 +235,7 @@ def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, epis
             log(f"evaluating {name} ({index + 1}/{len(names)}, {n} steps)")
         latents = runner.encode_frames(frames)
         tau_hat = roll_out(runner, latents, frames, actions, segment, psnr_at)
-        tau_whole = roll_out(runner, latents, frames, actions, n) if whole_episodes else None
+        tau_whole = roll_out(runner, latents, frames, actions, n, whole_psnr_at) if whole_episodes else None
         if has_torque:
             segment_series.append((torques, tau_hat))
             if tau_whole is not None:
@@ -280,6 +283,10 @@ def evaluate(data_dir: Path | str, model_path: Path | str | None = None, *, epis
             result["whole_episode"] = torque_figures(whole_series)
             if whole_contact:
                 result["whole_episode"]["contact"] = torque_figures(whole_contact, CONTACT_MIN_PEAK_NM)
+    if whole_episodes:
+        result.setdefault("whole_episode", {}).update({
+            "psnr_db": {str(h): (float(np.mean(v)) if v else None) for h, v in whole_psnr_at.items()},
+            "psnr_samples": {str(h): len(v) for h, v in whole_psnr_at.items()}})
     if plot_series is not None:
         out = Path(out_dir) if out_dir is not None else Path("runs") / "eval"
         result["plot"] = str(plot_torques(*plot_series, cfg.data.rate_hz,
@@ -369,7 +376,7 @@ def format_report(result: dict) -> str:
         if "contact" in result:
             lines.extend(_torque_lines(result["contact"], "contact torque (measured − free motion)"))
         whole = result.get("whole_episode")
-        if whole:
+        if whole and "torque_rmse_nm" in whole:
             lines.extend(_torque_lines(whole, "whole episodes, never re-anchored"))
             if "contact" in whole:
                 lines.extend(_torque_lines(whole["contact"], "whole episodes, contact torque"))
@@ -378,6 +385,10 @@ def format_report(result: dict) -> str:
     for h, value in result["psnr_db"].items():
         shown = f"{value:.2f} dB" if value is not None else "n/a (episodes too short)"
         lines.append(f"  frame PSNR at {h:>2} steps {shown}  ({result['psnr_samples'][h]} rollouts)")
+    whole = result.get("whole_episode", {})
+    for h, value in whole.get("psnr_db", {}).items():
+        shown = f"{value:.2f} dB" if value is not None else "n/a (episodes too short)"
+        lines.append(f"  frame PSNR at {h:>3} steps of whole episodes {shown}  ({whole['psnr_samples'][h]} episodes)")
     if "plot" in result:
         lines.append(f"  plot                   {result['plot']}")
     return "\n".join(lines)
