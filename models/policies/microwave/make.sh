@@ -1,56 +1,5 @@
 #!/bin/bash
 # Remakes this card's policies and figures, stage by stage, from the repository root:
-#   models/policies/microwave/make.sh collect   # 150 demonstrations: inside models/tiny4 on/off, then physics (~70 min)
-#   models/policies/microwave/make.sh train     # the four policies, two at a time (~50 min on 2 cores)
-#   models/policies/microwave/make.sh cells     # ship them here, score the eight cells on test seed 1000 (~12 min)
-#   models/policies/microwave/make.sh tables    # Q3 / Q4 and the plot from the saved cells
-# Demonstrations and training runs go under runs/ (not in git). Each stage logs to runs/logs/.
-set -euo pipefail
-cd "$(dirname "$0")/../../.."
-hw="${HW:-hapticworld}"
-here=models/policies/microwave
-judge=models/judges/microwave/judge.pt
-data=runs/q2_microwave
-runs=runs/q3_microwave
-mkdir -p runs/logs
-
-case "${1:-}" in
-collect)
-  for s in $(seq 100 149); do            # on then off seed by seed, so that load drifts alike over both
-    for fb in on off; do
-      "$hw" demos collect --task microwave --feedback $fb --episodes 1 --seed "$s" --out $data/$fb \
-          --judge $judge >> runs/logs/q2_microwave_inmodel.log 2>&1
-    done
-  done
-  # (session 9 ran this one beside the first two trainings of `train`)
-  "$hw" demos collect --task microwave --world physics --feedback on --episodes 50 --seed 100 \
-      --out $data/physics --judge $judge > runs/logs/q2_microwave_physics.log 2>&1
-  "$hw" demos summary $data/on $data/off $data/physics ;;
-train)
-  t() { "$hw" train policy --steps 8000 --threads 1 --label success "$@"; }
-  t --data $data/on/rigs  --out $runs/fb_on  > runs/logs/train_microwave_fb_on.log 2>&1 &
-  t --data $data/off/rigs --out $runs/fb_off > runs/logs/train_microwave_fb_off.log 2>&1 &
-  wait
-  t --data $data/off/rigs --out $runs/image_only_fb_off --image-only > runs/logs/train_microwave_image_only.log 2>&1 &
-  t --data $data/physics/rigs --out $runs/physics > runs/logs/train_microwave_physics.log 2>&1 &
-  wait ;;
-cells)
-  mkdir -p $here/cells
-  # run in $runs : file here : configuration (the cells' names)
-  for row in fb_on:policy:fb_on fb_off:fb_off:fb_off image_only_fb_off:image_only_fb_off:image_only_fb_off \
-             physics:physics:physics; do
-    IFS=: read -r run name conf <<< "$row"
-    python -c "from hw_core.policy.checkpoint import ship_policy; print(ship_policy('$runs/$run/policy.pt', '$here/$name.pt'))"
-    "$hw" eval policy --policy $here/$name.pt --world physics --task microwave --trials 20 --seed 1000 --json \
-        > $here/cells/$conf.physics.jsonl 2> runs/logs/cell_microwave_$conf.physics.err &
-    "$hw" eval policy --policy $here/$name.pt --world learned --task microwave --trials 20 --seed 1000 \
-        --full-rollouts --json > $here/cells/$conf.learned.jsonl 2> runs/logs/cell_microwave_$conf.learned.err
-    wait
-  done ;;
-tables)
-  "$hw" eval policy-tables $here/cells --plots $runs/plots
-  echo "the plot is $runs/plots/policies_microwave.png (this card's policies_microwave.png)" ;;
-*)
-  echo "usage: $0 collect|train|cells|tables" >&2
-  exit 2 ;;
-esac
+#   models/policies/microwave/make.sh collect|train|cells|tables   (see ../make_task.sh)
+# (session 9 ran `collect`'s physics collection beside the first two trainings of `train`.)
+exec "$(dirname "$0")/../make_task.sh" microwave "$@"
