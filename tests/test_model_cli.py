@@ -83,6 +83,7 @@ def test_train_both_stages_resume_and_eval(workspace, capsys):
     assert run(["train", "dynamics", "--data", str(data), "--out", str(root / "own2"), "--cache-dir", str(cache),
                 "--init", str(own / "model.pt"), "--steps", "1"]) == 0
     assert read_checkpoint(root / "own2" / "model.pt")["config"]["train_dynamics"]["own_context_frames"] == 0
+    capsys.readouterr()
     assert run(["train", "dynamics", *common, "--steps", "7", "--resume", str(out / "dynamics.pt"),
                 "--own-context", "10"]) == 2
     assert "own_context_frames" in capsys.readouterr().err

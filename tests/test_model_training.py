@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 import torch
 
 from hw_core.bench.model import fill_zero_branches
@@ -213,8 +214,14 @@ def test_training_on_own_context_scores_windows_of_the_models_length():
     torch.testing.assert_close(loss(none, (latents, actions, torques)), loss(plain, last))
     # Validation's T-frame batches: recorded context whatever the option.
     torch.testing.assert_close(loss(every, last), loss(plain, last))
-    # Fraction 1: the context differs, so the loss does, and gradients still flow.
+    # Fraction 1: the loss is the plain loss of the last T frames with the rolled-out context in
+    # place (the same random draws: the rollout's noise first, then the loss's), not the recorded one.
+    torch.manual_seed(7)
+    made = every.own_context(latents, actions)
+    expected = plain(made[:, own:], actions[:, own:], torques[:, own:])["loss"]
     rolled = loss(every, (latents, actions, torques))
-    assert not torch.allclose(rolled, loss(plain, last))
-    rolled.backward()
-    assert sum(float(p.grad.abs().sum()) for p in model.dynamics.torque_head.parameters()) > 0
+    torch.testing.assert_close(rolled, expected)
+    assert not torch.allclose(made[:, own:], latents[:, own:])
+    # Any other length is a mistake, said so.
+    with pytest.raises(ValueError, match="own context"):
+        every(latents[:, 1:], actions[:, 1:], torques[:, 1:])

@@ -140,6 +140,8 @@ class TrainConfig:
     # instead of recorded ones, while the newest frame and every torque target stay recorded. At
     # run time the context is always the model's own output; a model trained on recorded context
     # only drifts from what it was trained on (models/tiny4/README.md). 0: recorded context only.
+    # With K > 0 every training window is T + K long (the recorded share too), so an episode's
+    # first K windows from rest, and episodes shorter than T + K steps, are not trained on.
     own_context_frames: int = 0
     own_context_fraction: float = 0.5
 

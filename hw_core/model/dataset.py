@@ -270,10 +270,13 @@ class PlayDataset:
         # A name of this process's own: two trainings started side by side on the same data build
         # the same cache at once, and writing one temporary file would interleave them.
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-        np.savez(tmp, frames=self.frames, actions=self.actions, torques=self.torques,
-                 lengths=self.lengths, names=np.asarray(self.names, dtype=str),
-                 fingerprint=np.asarray(self.fingerprint))
-        tmp.replace(path)
+        try:
+            np.savez(tmp, frames=self.frames, actions=self.actions, torques=self.torques,
+                     lengths=self.lengths, names=np.asarray(self.names, dtype=str),
+                     fingerprint=np.asarray(self.fingerprint))
+            tmp.replace(path)
+        finally:
+            tmp.unlink(missing_ok=True)
 
     @classmethod
     def load_cache(cls, path: Path, data_cfg: DataConfig) -> PlayDataset:

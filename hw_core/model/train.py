@@ -102,6 +102,14 @@ class DynamicsObjective(nn.Module):
         grid, its context labelled context_noise_level without noise, and re-normalised, as
         `WorldModelRunner.step` makes a frame. Frame T+K-1 (the newest of the last window)
         stays recorded: it is the target."""
+        training = self.dynamics.training
+        self.dynamics.eval()                 # as a run-time step (dropout, where a config has it)
+        try:
+            return self._rolled_out(latents, actions, generator)
+        finally:
+            self.dynamics.train(training)
+
+    def _rolled_out(self, latents, actions, generator) -> torch.Tensor:
         b, total = latents.shape[:2]
         frames = total - self.own_context_frames
         levels = self.schedule.grid(self.cfg.sample_steps)
@@ -121,7 +129,11 @@ class DynamicsObjective(nn.Module):
 
     def forward(self, latents: torch.Tensor, actions: torch.Tensor, torques: torch.Tensor) -> dict[str, torch.Tensor]:
         # latents (B, T[+K], C, h, w) clean; actions (B, T[+K], 8·history), torques (B, T[+K], 8) normalised
-        if latents.shape[1] > self.window:
+        k = self.own_context_frames
+        if k and latents.shape[1] not in (self.window, self.window + k):
+            raise ValueError(f"own context: batches of {self.window} (validation) or {self.window + k} "
+                             f"(training) frames, not {latents.shape[1]}")
+        if k and latents.shape[1] == self.window + k:
             b = latents.shape[0]
             own = (torch.rand(b, device=latents.device) < self.own_context_fraction
                    if 0.0 < self.own_context_fraction < 1.0
@@ -129,7 +141,6 @@ class DynamicsObjective(nn.Module):
             if own.any():
                 latents = latents.clone()
                 latents[own] = self.own_context(latents[own], actions[own])
-            k = self.own_context_frames
             latents, actions, torques = latents[:, k:], actions[:, k:], torques[:, k:]
         b, frames = latents.shape[:2]
         device = latents.device
@@ -489,7 +500,7 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
         try:
             cfg.validate()
         except ModelConfigError as exc:
-            raise TrainingError(f"--own-context: {exc}") from None
+            raise TrainingError(f"--own-context / --own-context-fraction: {exc}") from None
     ae_payload = ae_path = None
     if stage == "dynamics" and resume_payload is None and init_payload is None:
         ae_path = Path(autoencoder) if autoencoder is not None else out_dir / "autoencoder.pt"
