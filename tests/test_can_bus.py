@@ -522,6 +522,12 @@ def _wait_for_line(proc: subprocess.Popen, needle: str, timeout_s: float) -> str
     raise AssertionError(f"no line with {needle!r} from {proc.args}; got {seen!r}")
 
 
+# The emulator is another process: on a loaded machine its answer can take longer than the
+# default 50 ms a real bus needs, so each scan waits up to 1 s for each answer (a prompt answer
+# ends the wait).
+SCAN_WAIT = ("--timeout", "1.0")
+
+
 def test_emulate_and_scan_across_processes_over_udp_multicast(netns):
     env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
     bus_args = ("--interface", "udp_multicast", "--channel", MULTICAST_GROUP)
@@ -536,7 +542,7 @@ def test_emulate_and_scan_across_processes_over_udp_multicast(netns):
     try:
         _wait_for_line(emulator, "emulating OpenArm", timeout_s=60)
         scan = subprocess.run(
-            _cli(netns, "can", "scan", *bus_args, "--json"),
+            _cli(netns, "can", "scan", *bus_args, *SCAN_WAIT, "--json"),
             cwd=REPO, env=env, capture_output=True, text=True, timeout=120,
         )
         assert scan.returncode == 0, scan.stderr
@@ -546,7 +552,7 @@ def test_emulate_and_scan_across_processes_over_udp_multicast(netns):
         for m in report["motors"]:
             assert m["state_text"] == "disabled (0x0)" and m["t_mos"] == 32 and m["problems"] == []
         table = subprocess.run(
-            _cli(netns, "can", "scan", *bus_args), cwd=REPO, env=env, capture_output=True, text=True, timeout=120
+            _cli(netns, "can", "scan", *bus_args, *SCAN_WAIT), cwd=REPO, env=env, capture_output=True, text=True, timeout=120
         )
         assert table.returncode == 0, table.stderr
         assert "8 of 8 motors answered" in table.stdout and "joint3" in table.stdout
@@ -573,7 +579,7 @@ def test_emulate_and_scan_over_udp_loopback_on_this_machine():
         port = line.split("udp_loopback:")[1].split(";")[0]
         assert int(port) > 0
         scan = subprocess.run([sys.executable, "-m", "tools.cli", "can", "scan", "--interface", "udp_loopback",
-                               "--channel", port, "--json"], cwd=REPO, env=env, capture_output=True, text=True,
+                               "--channel", port, *SCAN_WAIT, "--json"], cwd=REPO, env=env, capture_output=True, text=True,
                               timeout=120)
         assert scan.returncode == 0, scan.stderr
         report = json.loads(scan.stdout)
