@@ -33,6 +33,25 @@ from hw_core.model.torque_head import TorqueReadout
 from hw_core.model.world_model import WorldModel
 
 
+def newest_frame_of_window(dynamics, schedule, context: torch.Tensor, noise: torch.Tensor, actions: torch.Tensor,
+                           levels: list[int], context_level: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """One world step by the whole window: context latents (B, W-1, C, h, w), labelled
+    `context_level` with no noise added; the newest frame from `noise` (B, C, h, w) through the
+    sampling grid `levels`; actions (B, W, 8·H) the window's command features. Returns the new
+    latent, re-normalised (B, C, h, w), and the normalised torques of the window (B, W, 8) from
+    the last level's pass (None without a torque head). The reference a step with kept context
+    features must match, and how training makes the model's own context (train.py)."""
+    b, frames = context.shape[0], context.shape[1] + 1
+    x, tau = noise, None
+    for t_level, s_level in zip(levels[:-1], levels[1:]):
+        t = torch.full((b, frames), context_level, dtype=torch.long, device=context.device)
+        s = t.clone()
+        t[:, -1], s[:, -1] = t_level, s_level
+        v, tau = dynamics(torch.cat([context, x[:, None]], dim=1), t, s, actions)
+        x = schedule.consistency(x, t[:, -1], s[:, -1], v[:, -1].float())
+    return l2_normalise(x.float(), dim=1), tau
+
+
 class WorldModelRunner:
     def __init__(self, model: WorldModel, seed: int | None = None, keep_context_features: bool = True,
                  bf16: bool = False):
@@ -147,17 +166,13 @@ class WorldModelRunner:
         dynamics, tau = model.dynamics, None
         if self.keep_context_features:
             x, tau = self._step_kept(x, action, context_level)
+            latent = l2_normalise(x.float(), dim=0)
         else:
-            for t_level, s_level in zip(self._levels[:-1], self._levels[1:]):
-                t = torch.full((1, frames), context_level, dtype=torch.long, device=self.device)
-                s = t.clone()
-                t[0, -1], s[0, -1] = t_level, s_level
-                window = torch.cat([self.latents, x[None]])[None]                 # (1, W, C, h, w)
-                v, tau_normalised = dynamics(window, t, s, actions[None])
-                x = schedule.consistency(x, t[0, -1], s[0, -1], v[0, -1].float())
-                if tau_normalised is not None:
-                    tau = tau_normalised[0, -1].float().cpu().numpy() * self._tau_std + self._tau_mean  # (8,) N·m
-        latent = l2_normalise(x.float(), dim=0)
+            latent, tau_normalised = newest_frame_of_window(dynamics, schedule, self.latents[None], x[None],
+                                                            actions[None], self._levels, context_level)
+            latent = latent[0]
+            if tau_normalised is not None:
+                tau = tau_normalised[0, -1].float().cpu().numpy() * self._tau_std + self._tau_mean  # (8,) N·m
         self.latents = torch.cat([self.latents[1:], latent[None]])
         self.commands = commands[1:]
         if self.keep_context_features:

@@ -35,11 +35,11 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.nn.parallel import DistributedDataParallel
 
-from hw_core.model.autoencoder import l2_normalise
 from hw_core.model.config import DynamicsConfig, ModelConfig, ModelConfigError, TrainConfig
 from hw_core.model.dataset import PlayDataset, episode_digests, frames_to_tensor_layout
 from hw_core.model.dynamics import command_features
 from hw_core.model.progress import ProgressBar, plot_learning_curves
+from hw_core.model.rollout import newest_frame_of_window
 from hw_core.model.schedule import NoiseSchedule
 from hw_core.model.seeds import held_out_names
 from hw_core.model.world_model import (
@@ -77,10 +77,11 @@ class DynamicsObjective(nn.Module):
     L_dyn: MSE of G(x_t, t, s) against x_s (same ε) on the newest frame.
     L_τ: MSE of the normalised torques at every frame of the window.
 
-    With own_context_frames = K > 0 the training batches hold T + K frames (validation's
-    hold T, scored on recorded context as without it): for a fraction of the windows the model first rolls out K frames from the recorded ones before them (no
-    gradient, as a run-time step does), and the window trained on is the last T frames, whose
-    newest K context frames are then the model's own (`own_context`).
+    With own_context_frames = K > 0 the training batches hold T + K frames (validation's hold
+    T, scored on recorded context as without it): for a fraction of the windows the model first
+    rolls out K frames from the recorded ones before them (no gradient, as a run-time step
+    does), and the window trained on is the last T frames, whose newest K context frames are
+    then the model's own (`own_context`).
     """
 
     def __init__(self, dynamics: nn.Module, schedule: NoiseSchedule, cfg: DynamicsConfig, torque_weight: float = 1.0,
@@ -110,21 +111,14 @@ class DynamicsObjective(nn.Module):
             self.dynamics.train(training)
 
     def _rolled_out(self, latents, actions, generator) -> torch.Tensor:
-        b, total = latents.shape[:2]
-        frames = total - self.own_context_frames
+        frames = latents.shape[1] - self.own_context_frames
         levels = self.schedule.grid(self.cfg.sample_steps)
         out = latents.clone()
         for k in range(self.own_context_frames):
-            window = out[:, k:k + frames].clone()                              # (B, T, C, h, w)
-            x = self.schedule.noise_like(torch.empty(window[:, -1].shape), generator).to(latents.device)
-            for t_level, s_level in zip(levels[:-1], levels[1:]):
-                window[:, -1] = x
-                t = torch.full((b, frames), self.cfg.context_noise_level, dtype=torch.long, device=latents.device)
-                s = t.clone()
-                t[:, -1], s[:, -1] = t_level, s_level
-                v, _ = self.dynamics(window, t, s, actions[:, k:k + frames])
-                x = self.schedule.consistency(x, t[:, -1], s[:, -1], v[:, -1].float())
-            out[:, k + frames - 1] = l2_normalise(x, dim=1)
+            noise = self.schedule.noise_like(torch.empty(latents[:, 0].shape), generator).to(latents.device)
+            out[:, k + frames - 1], _ = newest_frame_of_window(
+                self.dynamics, self.schedule, out[:, k:k + frames - 1], noise, actions[:, k:k + frames],
+                levels, self.cfg.context_noise_level)
         return out
 
     def forward(self, latents: torch.Tensor, actions: torch.Tensor, torques: torch.Tensor) -> dict[str, torch.Tensor]:
