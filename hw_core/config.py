@@ -24,7 +24,8 @@ from schemas import JOINT_NAMES, N_JOINTS
 PROCESS_NAMES = ("camera", "inference", "logger", "leader", "follower", "haptics", "viewer", "sim_follower", "policy")
 DEVICES = ("emulated", "real")
 EMULATORS = ("in_process", "process")
-HAND_SCRIPTS = ("sine", "press", "pose", "none", "feel_wipe", "feel_microwave", "feel_box_pivot")  # the emulated operator's hand
+HAND_SCRIPTS = ("sine", "press", "pose", "none", "feel_wipe", "feel_microwave", "feel_box_pivot",
+                "feel_kettlebell")  # the emulated operator's hand
 # Fault drills an emulator in another process can run (the others reach into the emulator).
 PROCESS_EMULATOR_FAULTS = ("none", "wrong_type")
 PREDICTORS = ("replay", "virtual_wall", "physics", "learned")
@@ -102,6 +103,7 @@ class HandConfig:
     # (hw_core/robot/operators.py: wipes the marks of `scene_episode` by the felt torque) or
     # feel_microwave (opens the door of `scene_episode`'s microwave, grasping and pulling by feel)
     # or feel_box_pivot (turns `scene_episode`'s box up about its pivot, keeping contact by feel)
+    # or feel_kettlebell (pushes `scene_episode`'s target kettlebell on from where it feels it)
     script: str = "sine"
     press_joint: str = "joint4"
     press_offset_rad: float = 0.4          # how far past home the hand pushes
@@ -133,6 +135,10 @@ class HandConfig:
     grip_felt_nm: float = 0.45
     pull_max_n: float = 12.0
     open_deg: float = 70.0
+    # script "feel_kettlebell" (and scene_episode, press_start_s as above): the felt push-back
+    # [N] that says the finger is on the ball is feel_target_n; it pushes the ball on push_m [m]
+    # from there (blind: push_m past the surface it saw).
+    push_m: float = 0.10
     # What the person at the leader is told of [feedback] enabled (with it off, a squeeze not
     # felt is no sign of a miss). Filled in from [feedback] when the config loads: leave it out.
     feedback_on: bool | None = None
@@ -497,6 +503,13 @@ class TaskConfig:
                                                   f"{gripper_clamp:g} ([safety] torque_clamp_nm): it could never be felt")
             if not 45.0 < hand.open_deg <= 95.0:
                 bad("[leader.hand] open_deg", f"{hand.open_deg}: allowed (45, 95] deg (success is 45)")
+            return
+        if hand.script == "feel_kettlebell":
+            if not hand.feel_target_n > 0.5:
+                bad("[leader.hand] feel_target_n", f"{hand.feel_target_n}: the felt push-back that says the finger "
+                                                   f"is on the ball must be > 0.5 N (where it reads the ball as lost)")
+            if not 0.05 <= hand.push_m <= 0.15:
+                bad("[leader.hand] push_m", f"{hand.push_m}: allowed [0.05, 0.15] m (success is 5 cm)")
             return
         band = hand.feel_band_n
         if len(band) != 2 or not 0 <= band[0] <= hand.feel_target_n <= band[1]:

@@ -89,6 +89,8 @@ def operator_hand(arm: ArmSection) -> OperatorHand | None:
         script = feeling_microwave(hand, home)
     elif hand.script == "feel_box_pivot":
         script = feeling_pivot(hand, home)
+    elif hand.script == "feel_kettlebell":
+        script = feeling_push(hand, home)
     else:
         script = SineScript(home, figures["sine_amplitude"], figures["sine_frequency_hz"])
     return OperatorHand(script, stiffness=list(hand.stiffness) or None, damping=list(hand.damping) or None)
@@ -131,6 +133,14 @@ def feeling_pivot(hand, home):
     feel = PressFeel(target_n=hand.feel_target_n, low_n=hand.feel_band_n[0], high_n=hand.feel_band_n[1],
                      planned_depth_m=hand.planned_depth_m, min_depth_m=-0.005, max_depth_m=0.03)
     return FeelingPivot(seen_scene(BoxScene, hand, home), feel, settle_s=hand.press_start_s)
+
+
+def feeling_push(hand, home):
+    """The feeling kettlebell operator of [leader.hand] (script "feel_kettlebell"), starting at `home`."""
+    from hw_core.robot.operators import FeelingPush, KettlebellScene, PushFeel
+
+    feel = PushFeel(contact_n=hand.feel_target_n, push_m=hand.push_m, planned_m=hand.push_m)
+    return FeelingPush(seen_scene(KettlebellScene, hand, home), feel, settle_s=hand.press_start_s)
 
 
 def emulated_plant(role: str, arm: ArmSection, mount: str) -> PinocchioArmPlant:

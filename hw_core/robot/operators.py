@@ -90,10 +90,11 @@ def arm_is_live(felt_torque: np.ndarray, gravity: np.ndarray, ratio: float = 0.3
     return float(np.linalg.norm(np.asarray(felt_torque)[:N_ARM])) <= ratio * weight
 
 
-def scene_start(path: Path | str, task: str) -> tuple[dict, np.ndarray]:
+def scene_start(path: Path | str, task: str) -> tuple[dict, np.ndarray, dict]:
     """The start of a simulated episode of `task` (a context episode): {object name: pose
-    (x y z qw qx qy qz)} from its first /sim/object_state, and its first commanded pose (8,).
-    ValueError naming the file if it is not one."""
+    (x y z qw qx qy qz)} from its first /sim/object_state, its first commanded pose (8,), and
+    that state's task values (e.g. kettlebell's target_index). ValueError naming the file if it
+    is not one."""
     from hw_core.data.episode_reader import read_episode
 
     ep = read_episode(path)
@@ -106,7 +107,8 @@ def scene_start(path: Path | str, task: str) -> tuple[dict, np.ndarray]:
     if state.get("task") != task:
         raise ValueError(f"{path}: a {state.get('task')!r} episode, not {task}")
     poses = np.asarray(state["poses"], float).reshape(len(state["names"]), 7)
-    return dict(zip(state["names"], poses)), np.asarray(command["q"], float)
+    return dict(zip(state["names"], poses)), np.asarray(command["q"], float), \
+        dict(zip(state.get("value_names", ()), state.get("values", ())))
 
 
 def waited_for_live_arm(op, t: float, since: float, felt, q) -> bool:
@@ -144,7 +146,7 @@ class WipeScene:
         /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
         from hw_core.sim.tasks.wipe import BOARD_HALF_M
 
-        by_name, home = scene_start(path, "wipe")
+        by_name, home, _ = scene_start(path, "wipe")
         marks = np.array([p[:2] for name, p in by_name.items() if name.startswith("mark_")])
         return cls(home=home, surface_z=float(by_name["board"][2] + BOARD_HALF_M[2]), marks_xy=marks)
 
@@ -352,7 +354,7 @@ class MicrowaveScene:
     def from_episode(cls, path: Path | str) -> "MicrowaveScene":
         """The scene at the start of a simulated `microwave` episode (a context episode): its
         first /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
-        by_name, home = scene_start(path, "microwave")
+        by_name, home, _ = scene_start(path, "microwave")
         cabinet = by_name["microwave"]
         return cls(home=home, hinge=cabinet[:3].copy(), yaw=float(2.0 * math.atan2(cabinet[6], cabinet[3])))
 
@@ -610,7 +612,7 @@ class BoxScene:
         first /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
         from hw_core.sim.tasks.box_pivot import BOX_HALF_M
 
-        by_name, home = scene_start(path, "box_pivot")
+        by_name, home, _ = scene_start(path, "box_pivot")
         box = by_name["box"]
         yaw = 2.0 * math.atan2(box[6], box[3])
         u = np.array([math.cos(yaw), math.sin(yaw), 0.0])
@@ -774,6 +776,237 @@ class FeelingPivot:
             if since >= self.lift_s:
                 self._enter("home", t)
             return _blend(self._from, self._lifted, since, self.lift_s)
+        if self.phase == "home":
+            if since >= self.home_s:
+                self._enter("done", t)
+            return _blend(self._from, self.home, since, self.home_s)
+        return self.home
+
+
+# ----------------------------------------------------------------------------- the kettlebell scene
+@dataclass(frozen=True)
+class KettlebellScene:
+    """What the operator saw before the first move: where the arm starts (the context's
+    commanded pose), each kettlebell's ball centre and radius (world, m; a person sees where
+    each is and how big), and which one it is to push (the task it was given)."""
+
+    home: np.ndarray           # (8,) rad
+    centres: np.ndarray        # (3, 3) m, the balls' centres
+    radii: np.ndarray          # (3,) m
+    target_index: int
+
+    @classmethod
+    def from_episode(cls, path: Path | str) -> "KettlebellScene":
+        """The scene at the start of a simulated `kettlebell` episode (a context episode): its
+        first /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
+        from hw_core.sim.tasks.kettlebell import BASE_HALF_HEIGHT_M, MASSES_KG, ball_radius, body_name
+
+        by_name, home, values = scene_start(path, "kettlebell")
+        if "target_index" not in values:
+            raise ValueError(f"{path}: its /sim/object_state names no target_index")
+        radii = np.array([ball_radius(m) for m in MASSES_KG])
+        centres = np.array([by_name[body_name(i)][:3] + [0.0, 0.0, BASE_HALF_HEIGHT_M + r]
+                            for i, r in enumerate(radii)])
+        return cls(home=home, centres=centres, radii=radii, target_index=int(values["target_index"]))
+
+    @property
+    def target(self) -> tuple[np.ndarray, float]:
+        """The ball to push: its centre (3,) [m] and radius [m]."""
+        return self.centres[self.target_index], float(self.radii[self.target_index])
+
+
+def push_heading(scene: KettlebellScene, start_xy, push_m: float, standoff_m: float,
+                 clearance_m: float = 0.03, headings: int = 16) -> np.ndarray:
+    """The horizontal unit direction to push the target along: of `headings` evenly spread,
+    the one nearest the direction from `start_xy` (where the hand is) to the target whose push
+    keeps the target, and the hand behind it, `clearance_m` clear of the other kettlebells.
+    ValueError if none does."""
+    centre, radius = scene.target
+    forward = np.asarray(centre[:2], float) - np.asarray(start_xy, float)[:2]
+    forward_angle = math.atan2(forward[1], forward[0])
+    angles = sorted((forward_angle + 2 * math.pi * k / headings for k in range(headings)),
+                    key=lambda a: abs(math.remainder(a - forward_angle, 2 * math.pi)))
+    others = [i for i in range(len(scene.radii)) if i != scene.target_index]
+    for angle in angles:
+        u = np.array([math.cos(angle), math.sin(angle)])
+        hand = centre[:2] - u * (radius + standoff_m)
+        ok = True
+        for i in others:
+            c, r = scene.centres[i][:2], float(scene.radii[i])
+            # the target's path: the segment from its centre to push_m along u
+            along = float(np.clip((c - centre[:2]) @ u, 0.0, push_m))
+            if np.linalg.norm(c - (centre[:2] + along * u)) < radius + r + clearance_m or \
+                    np.linalg.norm(c - hand) < r + clearance_m:
+                ok = False
+                break
+        if ok:
+            return np.array([u[0], u[1], 0.0])
+    raise ValueError("no push direction keeps the target clear of the other kettlebells")
+
+
+class PushPath:
+    """Joint positions of the fingertip on the push line through the target ball's centre, at
+    its height: `at(s)` puts the tip s [m] past the ball's near surface as the scene shows it
+    (s < 0: short of it), along the push direction u. Precomputed by IK (the hand script runs at
+    the plant's 1 kHz and only interpolates); `direction(s)` is dq/ds [rad/m]."""
+
+    def __init__(self, ik, scene: KettlebellScene, tool, u: np.ndarray, s_from: float, s_to: float,
+                 spacing_m: float = 0.005):
+        centre, radius = scene.target
+        self.u = np.asarray(u, float)
+        self.s = np.linspace(s_from, s_to, max(2, int(math.ceil((s_to - s_from) / spacing_m)) + 1))
+        self.q = np.zeros((len(self.s), N_JOINTS))
+        q = np.asarray(scene.home, float)
+        self.worst_error_m = 0.0
+        for k, s in enumerate(self.s):
+            result = ik.solve(q, centre + self.u * (s - radius), axis=tool.axis, direction=tool.direction,
+                              point=tool.tip_offset, iterations=60 if k == 0 else 20)
+            q = result.q
+            self.q[k] = q
+            self.worst_error_m = max(self.worst_error_m, float(result.position_error_m))
+        self.q[:, N_ARM] = scene.home[N_ARM]
+
+    def at(self, s: float) -> np.ndarray:
+        i = float(np.interp(s, self.s, np.arange(len(self.s))))
+        k = min(int(i), len(self.s) - 2)
+        return self.q[k] + (i - k) * (self.q[k + 1] - self.q[k])
+
+    def direction(self, s: float) -> np.ndarray:
+        """dq/ds at s (8,) [rad/m]."""
+        k = min(int(float(np.interp(s, self.s, np.arange(len(self.s))))), len(self.s) - 2)
+        return (self.q[k + 1] - self.q[k]) / (self.s[k + 1] - self.s[k])
+
+
+@dataclass(frozen=True)
+class PushFeel:
+    """How the operator pushes a kettlebell by feel. Forces are the felt push-back [N]."""
+
+    contact_n: float = 3.0         # moving in: the ball is felt when the push-back reaches this
+    lost_n: float = 0.5            # pushing: below this (held `lost_s`) the ball has got away
+    lost_s: float = 0.3
+    push_m: float = 0.10           # how far it pushes the ball on from where it felt it (the arm
+                                   # gives a little under the load: 5 cm is success)
+    planned_m: float = 0.10        # blind: how far past the surface it saw it pushes
+
+    def __post_init__(self):
+        if not 0 <= self.lost_n < self.contact_n:
+            raise ValueError(f"felt forces must satisfy 0 ≤ lost_n < contact_n, got {self.lost_n}, {self.contact_n}")
+        if not (0.0 < self.push_m <= 0.15 and 0.0 < self.planned_m <= 0.15):
+            raise ValueError(f"push_m {self.push_m} and planned_m {self.planned_m} must lie in (0, 0.15] m")
+
+
+class FeelingPush:
+    """The feeling kettlebell operator: a hand script called (t, q, felt torque). From the
+    kettlebells it saw it picks a push direction clear of the other two (`push_heading`), comes
+    down behind the target ball at its centre's height and moves in until it feels the ball
+    (the push-back reaches `contact_n`) or reaches the surface it saw, then pushes on: to
+    `push_m` past where it felt the ball, or, while it has felt nothing (feedback off), to
+    `planned_m` past the surface it saw. Should the push-back go while it pushes (the ball got
+    away from the finger), it closes in faster until it feels it again. Then it backs off,
+    lifts and goes home. Phases: wait → settle → approach → touch → push → back → home → done."""
+
+    feels = True
+    PHASES = ("wait", "settle", "approach", "touch", "push", "back", "home", "done")
+
+    def __init__(self, scene: KettlebellScene, feel: PushFeel = PushFeel(), *, settle_s: float = 3.0,
+                 approach_s: float = 2.5, standoff_m: float = 0.04, touch_m_s: float = 0.03,
+                 push_m_s: float = 0.05, catch_up_m_s: float = 0.08, back_s: float = 1.0, home_s: float = 2.0,
+                 feel_time_constant_s: float = 0.05, gravity=None, ik=None, trace: list | None = None):
+        from hw_core.sim.ik import TcpIK
+        from hw_core.sim.tasks.kettlebell import KettlebellTask
+
+        self.scene, self.feel = scene, feel
+        self.ik = ik or TcpIK()
+        self.gravity = gravity or self.ik.model.gravity
+        self.tool = KettlebellTask().tool
+        self.home = np.asarray(scene.home, float)
+        home_tip = self.ik.point(self.home, self.tool.tip_offset)
+        self.u = push_heading(scene, home_tip[:2], max(feel.push_m, feel.planned_m), standoff_m)
+        # s: the tip past the seen surface; the ball may be felt up to 3 cm early or late
+        self.path = PushPath(self.ik, scene, self.tool, self.u, -standoff_m,
+                             max(feel.planned_m, feel.push_m + 0.03) + 0.01)
+        self.settle_s, self.approach_s, self.standoff_m = settle_s, approach_s, standoff_m
+        self.touch_m_s, self.push_m_s, self.catch_up_m_s = touch_m_s, push_m_s, catch_up_m_s
+        self.back_s, self.home_s, self.tau_s = back_s, home_s, feel_time_constant_s
+        self.trace = trace
+        self.phase, self.phase_since = "wait", 0.0
+        self.live_since: float | None = None
+        self.s = -standoff_m
+        self.felt_n = 0.0
+        self.felt_contact = False
+        self.contact_s: float | None = None     # where it felt the ball first
+        self.lost_for_s = 0.0
+        self.q_target = self.home.copy()
+        self._from = self.home.copy()
+        self._last_t: float | None = None
+        self._next_trace = 0.0
+        above = self.ik.point(self.path.at(-standoff_m), self.tool.tip_offset) + np.array([0.0, 0.0, 0.08])
+        self._above = self._solve(self.path.at(-standoff_m), above)
+
+    def _solve(self, q_from: np.ndarray, tip: np.ndarray) -> np.ndarray:
+        q = self.ik.solve(q_from, tip, axis=self.tool.axis, direction=self.tool.direction,
+                          point=self.tool.tip_offset, iterations=60).q
+        q[N_ARM] = self.home[N_ARM]
+        return q
+
+    @property
+    def end_s(self) -> float:
+        """Where the push ends: push_m past where the ball was felt, or (blind) planned_m past
+        the surface seen."""
+        return self.feel.planned_m if self.contact_s is None else min(self.contact_s + self.feel.push_m,
+                                                                     float(self.path.s[-1]))
+
+    def _enter(self, phase: str, t: float) -> None:
+        self.phase, self.phase_since = phase, t
+        self._from = self.q_target.copy()
+        if phase == "back":
+            tip = self.ik.point(self.q_target, self.tool.tip_offset) - self.u * self.standoff_m
+            self._backed = self._solve(self.q_target, tip + np.array([0.0, 0.0, 0.06]))
+
+    def __call__(self, t: float, q: np.ndarray, felt_torque: np.ndarray):
+        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
+        self._last_t = t
+        if self.phase in ("touch", "push"):
+            felt = pushback_n(felt_torque, self.path.direction(self.s))
+            self.felt_n += (1.0 - math.exp(-dt / self.tau_s)) * (felt - self.felt_n)
+        previous = self.q_target
+        self.q_target = self._step(t, dt, np.asarray(felt_torque, float))
+        if self.trace is not None and t >= self._next_trace:
+            self._next_trace = t + 0.1
+            self.trace.append((round(t, 3), self.phase, round(self.s, 4), round(self.felt_n, 3)))
+        dq_target = (self.q_target - previous) / dt if dt > 0 else np.zeros(N_JOINTS)
+        return self.q_target.copy(), dq_target
+
+    def _step(self, t: float, dt: float, felt: np.ndarray) -> np.ndarray:
+        since = t - self.phase_since
+        if waited_for_live_arm(self, t, since, felt, self.q_target):
+            return self.home
+        if self.phase == "approach":       # above the start of the push line, then down onto it
+            half = self.approach_s / 2
+            if since < half:
+                return _blend(self._from, self._above, since, half)
+            if since >= self.approach_s:
+                self._enter("touch", t)
+            return _blend(self._above, self.path.at(-self.standoff_m), since - half, half)
+        if self.phase in ("touch", "push"):
+            if not self.felt_contact and self.felt_n >= self.feel.contact_n:
+                self.felt_contact, self.contact_s = True, self.s    # the push ends push_m from here
+            if self.phase == "touch":      # in until it feels the ball, or reaches the surface it saw
+                self.s += self.touch_m_s * dt
+                if self.felt_contact or self.s >= 0.0:
+                    self._enter("push", t)
+                return self.path.at(self.s)
+            lost = self.felt_contact and self.felt_n < self.feel.lost_n
+            self.lost_for_s = self.lost_for_s + dt if lost else 0.0
+            speed = self.catch_up_m_s if self.lost_for_s >= self.feel.lost_s else self.push_m_s
+            self.s = min(self.s + speed * dt, self.end_s)
+            if self.s >= self.end_s:
+                self._enter("back", t)
+            return self.path.at(self.s)
+        if self.phase == "back":           # off the ball along the line, and up
+            if since >= self.back_s:
+                self._enter("home", t)
+            return _blend(self._from, self._backed, since, self.back_s)
         if self.phase == "home":
             if since >= self.home_s:
                 self._enter("done", t)
