@@ -258,7 +258,7 @@ def test_an_open_door_is_success_and_the_scripted_pull_opens_it():
         assert world.success()
         opened = camera_view(world.render(RENDER_SIZE), 64)
         assert np.abs(shut.astype(int) - opened).max() > 40
-        _, labels, _ = rollout(world, 7, "solve", 32, steps=80)   # the door past 45 deg within 8 s
+        _, labels, *_ = rollout(world, 7, "solve", 32, steps=80)   # the door past 45 deg within 8 s
         assert not labels[0] and labels.any()
 
 
@@ -273,7 +273,7 @@ def test_a_standing_box_is_success_and_the_scripted_pivot_stands_it_up():
         for _ in range(5):       # it stays up, at rest
             world.step(world.joint_state()[0], render=False)
         assert world.success()
-        _, labels, _ = rollout(world, 5, "solve", 32, steps=60)
+        _, labels, *_ = rollout(world, 5, "solve", 32, steps=60)
         assert not labels[0] and labels.any()
 
 

@@ -73,6 +73,9 @@ def register(subparsers) -> None:
     su.add_argument("--json", action="store_true", help="the summary as JSON")
     su.add_argument("--judge", type=Path, metavar="FILE",
                     help="judge the recorded predicted frames again with this judge (default: the verdicts logged)")
+    su.add_argument("--contexts", type=Path, default=Path("runs/contexts"), metavar="DIR",
+                    help="the seeds' context episodes, for a judge that reads each episode's start "
+                         "(kettlebell's; default runs/contexts, as collect)")
     su.set_defaults(func=summary_command)
 
 
@@ -257,7 +260,7 @@ def summary_command(args) -> int:
         from hw_core.policy.judge import load_judge
 
         judge, _ = load_judge(args.judge)
-        attempts = [dc.rejudge(a, judge) for a in attempts]
+        attempts = [dc.rejudge(a, judge, args.contexts) for a in attempts]
     summary = dc.summarize(attempts)
     print(json.dumps(summary) if args.json else dc.summary_table(summary))
     return 0

@@ -245,17 +245,24 @@ def read_attempts(directories) -> list[Attempt]:
     return attempts
 
 
-def rejudge(attempt: Attempt, judge) -> Attempt:
+def rejudge(attempt: Attempt, judge, contexts: Path | None = None) -> Attempt:
     """The attempt judged again by another judge, on the predicted frames its episode file
-    recorded (<collect dir>/rigs/<episode>/<episode>.mcap)."""
+    recorded (<collect dir>/rigs/<episode>/<episode>.mcap); a judge that reads the episode's
+    start (judge.JudgeScene) is told it from the seed's context episode in `contexts`."""
     from dataclasses import replace
 
     from hw_core.data.demos import read_demonstration
+    from hw_core.policy.judge import scene_of_episode
 
     if not attempt.valid:
         return attempt
     demo = read_demonstration(Path(attempt.source_dir) / "rigs" / attempt.episode / f"{attempt.episode}.mcap")
-    p = judge.probability(np.ascontiguousarray(demo.frame[..., ::-1]))  # the judge reads BGR
+    scene = None
+    if judge.reads_scene:
+        if contexts is None:
+            raise CollectError(f"the {judge.cfg.task} judge reads each episode's start: give the context episodes")
+        scene = scene_of_episode(ensure_context(judge.cfg.task, attempt.seed, Path(contexts)), judge.cfg.image_size)
+    p = judge.probability(np.ascontiguousarray(demo.frame[..., ::-1]), scene)  # the judge reads BGR
     first = first_success(p, demo.t_s, judge.cfg.threshold)
     return replace(attempt, success=first is not None, first_success_s=first, frames=len(p),
                    p_success_max=float(p.max()) if len(p) else 0.0, p_success_first=float(p[0]) if len(p) else 0.0)
@@ -381,6 +388,7 @@ def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, c
 
     from hw_core import topics
     from hw_core.config import load_task
+    from hw_core.policy.judge import scene_of_episode
     from schemas import EpisodeEvent
 
     launched = time.monotonic()
@@ -453,7 +461,8 @@ def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, c
             time.sleep(0.02)
         images = [cv2.imdecode(np.frombuffer(f, np.uint8), cv2.IMREAD_COLOR) for f in frames]
         images = [i for i in images if i is not None]
-        probabilities = judge.probability(np.stack(images)) if images else np.zeros(0)
+        scene = scene_of_episode(context, judge.cfg.image_size) if judge.reads_scene else None
+        probabilities = judge.probability(np.stack(images), scene) if images else np.zeros(0)
         attempt.frames = len(images)
         attempt.p_success_max = float(probabilities.max()) if len(probabilities) else 0.0
         attempt.p_success_first = float(probabilities[0]) if len(probabilities) else 0.0

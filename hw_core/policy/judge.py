@@ -4,7 +4,15 @@ Inside the learned world model there is no object state, so success there is jud
 predicted frame alone (issue 16, item 3). The judge is trained on frames of the physics world
 labelled by the task's own `success()` (judge_data.py makes them, judge_train.py trains it).
 
-    frames BGR uint8 (B, S, S, 3) → logits (B,)      p(success) = sigmoid(logit)
+    frames BGR uint8 (B, S, S, 3) → logits (B, objects)      p(success) = sigmoid(the target's logit)
+
+Where success is a change rather than a look, one frame cannot show it: `kettlebell` succeeds
+when the target has moved 5 cm from where it stood, and which of the three is the target is
+the task's, not the frame's. Its judge (`reference = True`, `objects = 3`, TASK_INPUTS) reads
+each frame beside the episode's first (6 channels) and gives one logit per kettlebell ("it has
+moved 5 cm"); the verdict reads the target's. What a judge is told of an episode besides its
+frames is a `JudgeScene` (the first frame and the target), made from the episode's start
+(`scene_of_episode`: a context episode, as the world model's window starts from it).
 
 The net: a full-resolution stem (the marks of `wipe` are one or two pixels wide at 64×64),
 stride-2 conv blocks, then the global max and the global mean of the last features side by
@@ -44,6 +52,8 @@ class JudgeConfig:
     stem: int = 16                                # channels of the full-resolution stem
     widths: tuple[int, ...] = (32, 48, 64)        # one stride-2 block each: 64 → 32 → 16 → 8
     threshold: float = 0.5                        # p(success) at or above it: success
+    reference: bool = False                       # each frame is read beside the episode's first
+    objects: int = 1                              # one logit per object; the verdict reads the target's
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -58,13 +68,46 @@ class JudgeConfig:
         return cls(**known)
 
 
+# What a task's judge reads besides the frame, where one frame does not show success.
+TASK_INPUTS = {"kettlebell": {"reference": True, "objects": 3}}
+
+
 def small(task: str = "wipe", image_size: int = 64) -> JudgeConfig:
-    return JudgeConfig(name="small", task=task, image_size=image_size)
+    return JudgeConfig(name="small", task=task, image_size=image_size, **TASK_INPUTS.get(task, {}))
 
 
 def tiny(task: str = "wipe", image_size: int = 32) -> JudgeConfig:
     """For tests: a few hundred parameters."""
-    return JudgeConfig(name="tiny", task=task, image_size=image_size, stem=4, widths=(8,))
+    return JudgeConfig(name="tiny", task=task, image_size=image_size, stem=4, widths=(8,), **TASK_INPUTS.get(task, {}))
+
+
+@dataclass(frozen=True)
+class JudgeScene:
+    """What a judge is told of an episode besides its frames: the episode's first frame (BGR
+    uint8 (H, W, 3); for a judge with `reference`) and which object is the task's target (for
+    a judge with several `objects`)."""
+
+    reference: np.ndarray | None = None
+    target: int = 0
+
+
+def scene_of_episode(path: Path | str, size: int = 64) -> JudgeScene:
+    """The JudgeScene of a simulated episode (a context episode): its first head-camera frame
+    as the world model sees it, and the target its first /sim/object_state names (0 if none).
+    ValueError naming the file if it holds neither."""
+    from hw_core.data.episode_reader import read_episode
+    from hw_core.model.config import DataConfig
+    from hw_core.model.dataset import DatasetError, load_episode
+
+    try:
+        frames = load_episode(Path(path), DataConfig(), size)["frames"]
+        _, state = next(read_episode(path).messages("/sim/object_state"))
+    except (DatasetError, KeyError, StopIteration) as exc:
+        raise ValueError(f"{path}: not a simulated episode with frames and /sim/object_state ({exc})") from None
+    if not len(frames):
+        raise ValueError(f"{path}: no frame")
+    values = dict(zip(state.get("value_names", ()), state.get("values", ())))
+    return JudgeScene(reference=frames[0], target=int(values.get("target_index", 0)))
 
 
 CONFIGS = {"small": small, "tiny": tiny}
@@ -88,38 +131,79 @@ class SuccessJudge(nn.Module):
     def __init__(self, cfg: JudgeConfig):
         super().__init__()
         self.cfg = cfg
-        layers = [nn.Conv2d(3, cfg.stem, 3, padding=1), nn.ReLU()]          # (B, stem, S, S)
+        channels = 6 if cfg.reference else 3                                 # the frame (and the first)
+        layers = [nn.Conv2d(channels, cfg.stem, 3, padding=1), nn.ReLU()]   # (B, stem, S, S)
         width = cfg.stem
         for w in cfg.widths:                                                 # (B, w, S/2^i, S/2^i)
             layers += [nn.Conv2d(width, w, 3, stride=2, padding=1), nn.ReLU(),
                        nn.Conv2d(w, w, 3, padding=1), nn.ReLU()]
             width = w
         self.features = nn.Sequential(*layers)
-        self.head = nn.Linear(2 * width, 1)
+        self.head = nn.Linear(2 * width, cfg.objects)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x (B, 3, S, S) in [-1, 1] → logits (B,)."""
+        """x (B, 3 or 6, S, S) in [-1, 1] → logits (B, objects)."""
         h = self.features(x)                                                 # (B, C, s, s)
         pooled = torch.cat([h.amax(dim=(2, 3)), h.mean(dim=(2, 3))], dim=1)  # (B, 2C)
-        return self.head(pooled)[:, 0]
+        return self.head(pooled)
+
+    @property
+    def reads_scene(self) -> bool:
+        """Does it need a JudgeScene (the episode's first frame, its target) beside the frames?"""
+        return self.cfg.reference or self.cfg.objects > 1
+
+    def inputs(self, frames: np.ndarray, references: np.ndarray | None = None) -> torch.Tensor:
+        """BGR uint8 frames (B, H, W, 3), and for a judge with `reference` each one's episode's
+        first frame (B, H', W', 3) → the input (B, 3 or 6, S, S). ValueError if a reference is
+        missing."""
+        x = frames_to_input(resize_frames(frames, self.cfg.image_size))
+        if not self.cfg.reference:
+            return x
+        if references is None:
+            raise ValueError(f"the {self.cfg.task} judge reads each frame beside the episode's first: "
+                             f"pass the episode's JudgeScene (judge.scene_of_episode)")
+        return torch.cat([x, frames_to_input(resize_frames(references, self.cfg.image_size))], dim=1)
 
     @torch.no_grad()
-    def probability(self, frames: np.ndarray, batch: int = 256) -> np.ndarray:
-        """BGR uint8 frames (B, H, W, 3) or one (H, W, 3) → p(success) (B,) or a float."""
-        one = np.asarray(frames).ndim == 3
-        frames = resize_frames(np.asarray(frames)[None] if one else frames, self.cfg.image_size)
+    def probabilities(self, frames: np.ndarray, references: np.ndarray | None = None,
+                      targets: np.ndarray | None = None, batch: int = 256) -> np.ndarray:
+        """p(success) (B,) of BGR uint8 frames (B, H, W, 3), each with its episode's first frame
+        (B, H', W', 3; a judge with `reference`) and target (B,) (a judge of several objects)."""
+        frames = np.asarray(frames)
+        if self.cfg.objects > 1 and targets is None:
+            raise ValueError(f"the {self.cfg.task} judge tells {self.cfg.objects} objects apart: pass the "
+                             f"episode's target (JudgeScene.target)")
+        targets = np.zeros(len(frames), int) if targets is None else np.asarray(targets, int)
+        if len(targets) and (targets.min() < 0 or targets.max() >= self.cfg.objects):
+            raise ValueError(f"target {int(targets.max())}: the judge has {self.cfg.objects} objects")
         device = next(self.parameters()).device
         was_training = self.training
         self.eval()
-        out = [torch.sigmoid(self(frames_to_input(frames[i:i + batch]).to(device))).cpu().numpy()
-               for i in range(0, len(frames), batch)]
+        out = []
+        for i in range(0, len(frames), batch):
+            refs = None if references is None else references[i:i + batch]
+            p = torch.sigmoid(self(self.inputs(frames[i:i + batch], refs).to(device))).cpu().numpy()
+            out.append(p[np.arange(len(p)), targets[i:i + batch]])
         self.train(was_training)
-        p = np.concatenate(out) if out else np.zeros(0, np.float32)
+        return np.concatenate(out) if out else np.zeros(0, np.float32)
+
+    def probability(self, frames: np.ndarray, scene: JudgeScene | None = None, batch: int = 256):
+        """BGR uint8 frames (B, H, W, 3) or one (H, W, 3) of one episode → p(success) (B,) or a
+        float; `scene`: what the judge is told of the episode (needed where the judge reads the
+        first frame or tells objects apart)."""
+        one = np.asarray(frames).ndim == 3
+        frames = np.asarray(frames)[None] if one else np.asarray(frames)
+        scene = scene or JudgeScene()
+        references = None
+        if scene.reference is not None and self.cfg.reference:
+            references = np.repeat(np.asarray(scene.reference, np.uint8)[None], len(frames), axis=0)
+        targets = np.full(len(frames), scene.target) if self.cfg.objects > 1 else None
+        p = self.probabilities(frames, references, targets, batch)
         return float(p[0]) if one else p
 
-    def verdict(self, frame: np.ndarray) -> bool:
-        """Is the task done in this one frame (BGR uint8 (H, W, 3))?"""
-        return self.probability(frame) >= self.cfg.threshold
+    def verdict(self, frame: np.ndarray, scene: JudgeScene | None = None) -> bool:
+        """Is the task done in this one frame (BGR uint8 (H, W, 3)) of the episode `scene` tells of?"""
+        return self.probability(frame, scene) >= self.cfg.threshold
 
 
 # ----------------------------------------------------------------------------- checkpoint

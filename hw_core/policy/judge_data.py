@@ -17,7 +17,11 @@ spring swings it shut, through the success angle, unless play catches it). `box_
 `solve` (the play operator's full pivot, closed loop on the box's tilt, again while the box is
 not up) and `pre_upright` (the box stood upright at reset in front of the lip — not quite where
 a pivot leaves it, beyond the lip and leaning on it: the box_pivot judge's card — then play,
-which pushes it over now and then). `kettlebell` has play alone.
+which pushes it over now and then). `kettlebell` has `solve` (a play push of the target 7–12 cm
+from a random side, again while it has not moved 5 cm; then play goes on) beside play, whose
+pushes move every kettlebell now and then. Its frames carry a label per kettlebell too
+(`object_labels`: has it moved 5 cm, `Task.object_successes`) and each episode its target:
+its judge gives one logit per kettlebell and reads each frame beside the episode's first.
 
 Episode i of a run with `seed` starts from `episode_seed(seed, i)` (as `sim play`), its
 scenario drawn from the same seed, so a seed's frames are the same every time, and the seed's
@@ -45,7 +49,8 @@ from hw_core.sim.episodes import JPEG_QUALITY  # the camera's, as everything the
 SCENARIOS = ("solve", "pre_erased", "pre_opened", "pre_upright", "play")
 STEPS = {name: 200 for name in SCENARIOS}    # 20 s each at 10 Hz
 RENDER_SIZE = 128                                          # what the camera records
-DATA_VERSION = 2                                           # bump when the frames change (2: microwave and box_pivot scenarios)
+DATA_VERSION = 3                                           # bump when the frames change (2: microwave and box_pivot scenarios;
+                                                           # 3: kettlebell's, labels per object, targets)
 
 
 class JudgeDataError(RuntimeError):
@@ -70,6 +75,8 @@ def scenarios_for(task: str) -> dict[str, float]:
         return {"solve": 0.4, "pre_opened": 0.3, "play": 0.3}
     if task == "box_pivot":
         return {"solve": 0.4, "pre_upright": 0.3, "play": 0.3}
+    if task == "kettlebell":
+        return {"solve": 0.5, "play": 0.5}
     return {"play": 1.0}
 
 
@@ -184,6 +191,32 @@ def stand_box(world) -> None:
     mujoco.mj_forward(world.model, world.data)
 
 
+# ----------------------------------------------------------------------------- kettlebell
+def kettlebell_solver(world, seed: int):
+    """A play operator whose only motion, while the target has not moved 5 cm, is a push
+    through it from a random side, 7–12 cm on; once it has, it plays as usual."""
+    from hw_core.sim.play import PlayOperator
+
+    class KettlebellSolver(PlayOperator):
+        def menu(self):
+            if self.task.success(world.model, world.data):
+                return super().menu()
+            return {"solve_push": (1.0, self.solve_push)}
+
+        def solve_push(self):
+            t = self.targets_fn()
+            bell = t["kettlebells"][t["target_index"]]
+            angle = self.rng.uniform(-np.pi, np.pi)
+            d = np.array([np.cos(angle), np.sin(angle), 0.0])
+            contact = bell["centre"] - d * bell["radius"]
+            return self.motions.push(self.tip, contact, d, float(self.rng.uniform(0.07, 0.12)),
+                                     speed=float(self.rng.uniform(0.05, 0.12)))
+
+    op = KettlebellSolver(world.task, world.ik, seed, lambda: world.task.targets(world.model, world.data))
+    op.reset(world.joint_state()[0])
+    return op
+
+
 # ----------------------------------------------------------------------------- the frames
 @dataclass
 class JudgeFrames:
@@ -198,12 +231,30 @@ class JudgeFrames:
     scenarios: np.ndarray       # (E,) str
     task: str = "wipe"
     run_seed: int = 0           # the --seed the episodes were drawn from
+    object_labels: np.ndarray | None = None   # (N, objects) bool, Task.object_successes (None: labels)
+    targets: np.ndarray | None = None         # (E,) int, each episode's Task.target_object (None: 0)
+
+    def __post_init__(self):
+        if self.object_labels is None:
+            self.object_labels = np.asarray(self.labels, bool)[:, None]
+        if self.targets is None:
+            self.targets = np.zeros(len(self.seeds), np.int64)
 
     def __len__(self) -> int:
         return len(self.labels)
 
     def episode_rows(self, e: int) -> np.ndarray:
         return np.flatnonzero(self.episode == e)
+
+    def first_rows(self, rows: np.ndarray) -> np.ndarray:
+        """For each row, the row of its episode's first frame (what a judge with `reference`
+        reads beside it)."""
+        episodes, first = np.unique(self.episode, return_index=True)
+        return first[np.searchsorted(episodes, self.episode[np.asarray(rows, int)])].astype(np.int64)
+
+    def row_targets(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows),) each row's episode's target."""
+        return np.asarray(self.targets, np.int64)[self.episode[np.asarray(rows, int)]]
 
     def save(self, path: Path | str) -> Path:
         path = Path(path)
@@ -212,6 +263,7 @@ class JudgeFrames:
         np.savez_compressed(tmp, frames=self.frames, labels=self.labels, episode=self.episode, step=self.step,
                             commands=self.commands, seeds=self.seeds, scenarios=self.scenarios,
                             task=np.array(self.task), run_seed=np.array(self.run_seed),
+                            object_labels=self.object_labels, targets=self.targets,
                             version=np.array(DATA_VERSION))
         tmp.replace(path)
         return path
@@ -223,12 +275,13 @@ class JudgeFrames:
                 raise JudgeDataError(f"{path}: judge frames version {int(z['version'])}, this code makes {DATA_VERSION}")
             return cls(frames=z["frames"], labels=z["labels"], episode=z["episode"], step=z["step"],
                        commands=z["commands"], seeds=z["seeds"], scenarios=z["scenarios"],
-                       task=str(z["task"]), run_seed=int(z["run_seed"]))
+                       task=str(z["task"]), run_seed=int(z["run_seed"]), object_labels=z["object_labels"],
+                       targets=z["targets"])
 
 
 def rollout(world, seed: int, scenario: str, size: int, steps: int | None = None):
     """One episode in a SimWorld (rendering RENDER_SIZE): frames (n, size, size, 3), labels (n,),
-    commands (n, 8)."""
+    commands (n, 8), object labels (n, objects), and the episode's target object."""
     from hw_core.sim.play import operator_for
 
     obs = world.reset(seed)
@@ -247,16 +300,19 @@ def rollout(world, seed: int, scenario: str, size: int, steps: int | None = None
     elif scenario == "pre_upright":
         stand_box(world)
         obs = obs._replace(frames={RENDER_SIZE: world.render(RENDER_SIZE)})
-    solvers = {"wipe": wipe_solver, "microwave": microwave_solver, "box_pivot": box_solver}
+    solvers = {"wipe": wipe_solver, "microwave": microwave_solver, "box_pivot": box_solver,
+               "kettlebell": kettlebell_solver}
     operator = solvers[world.task.name](world, seed) if scenario == "solve" else operator_for(world, seed)
     n = steps or STEPS[scenario]
     frames, labels, commands = np.zeros((n, size, size, 3), np.uint8), np.zeros(n, bool), np.zeros((n, 8), np.float32)
+    objects = []
     for k in range(n):
         frames[k] = camera_view(obs.frames[RENDER_SIZE], size)
         labels[k] = world.success()
+        objects.append(world.task.object_successes(world.model, world.data))
         commands[k] = operator.next_command()
         obs = world.step(commands[k])
-    return frames, labels, commands
+    return frames, labels, commands, np.array(objects, bool), world.task.target_object
 
 
 def generate_frames(task: str, seed: int, episodes: int, size: int = 64, steps: int | None = None,
@@ -275,8 +331,8 @@ def generate_frames(task: str, seed: int, episodes: int, size: int = 64, steps: 
             s = episode_seed(seed, e)
             pick = np.random.default_rng(np.random.SeedSequence([int(seed), e, 1604])).random()
             scenario = names[int(np.searchsorted(np.cumsum(weights) / weights.sum(), pick, side="right"))]
-            frames, labels, commands = rollout(world, s, scenario, size, steps)
-            parts.append((frames, labels, commands))
+            frames, labels, commands, objects, target = rollout(world, s, scenario, size, steps)
+            parts.append((frames, labels, commands, objects, target))
             seeds.append(s)
             scenarios.append(scenario)
             if log:
@@ -287,7 +343,9 @@ def generate_frames(task: str, seed: int, episodes: int, size: int = 64, steps: 
                        episode=np.repeat(np.arange(episodes), lengths),
                        step=np.concatenate([np.arange(n) for n in lengths]),
                        commands=np.concatenate([p[2] for p in parts]), seeds=np.array(seeds, np.int64),
-                       scenarios=np.array(scenarios), task=task, run_seed=int(seed))
+                       scenarios=np.array(scenarios), task=task, run_seed=int(seed),
+                       object_labels=np.concatenate([p[3] for p in parts]),
+                       targets=np.array([p[4] for p in parts], np.int64))
 
 
 def cached_frames(task: str, seed: int, episodes: int, size: int, cache_dir: Path | str,
@@ -344,4 +402,5 @@ def with_model_view(data: JudgeFrames, model_path: Path | str, log: Callable[[st
     twice = lambda a: np.concatenate([a, a])  # noqa: E731
     return JudgeFrames(frames=np.concatenate([data.frames, seen]), labels=twice(data.labels),
                        episode=twice(data.episode), step=twice(data.step), commands=twice(data.commands),
-                       seeds=data.seeds, scenarios=data.scenarios, task=data.task, run_seed=data.run_seed)
+                       seeds=data.seeds, scenarios=data.scenarios, task=data.task, run_seed=data.run_seed,
+                       object_labels=twice(data.object_labels), targets=data.targets)

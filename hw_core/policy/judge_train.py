@@ -65,7 +65,8 @@ def split_episodes(data: JudgeFrames, val_fraction: float) -> tuple[np.ndarray, 
 
 
 def augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-    """x (B, 3, S, S) in [-1, 1] → the same, shifted, re-lit, blurred and noised per frame."""
+    """x (B, C, S, S) in [-1, 1] → the same, shifted, re-lit, blurred and noised per frame (all
+    C channels alike but the noise: a frame and its episode's first keep their registration)."""
     b, _, s, _ = x.shape
     padded = F.pad(x, (2, 2, 2, 2), mode="replicate")                        # (B, 3, S+4, S+4)
     dx, dy = (torch.randint(0, 5, (b,), generator=gen) for _ in range(2))
@@ -80,13 +81,21 @@ def augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
     return x.clamp(-1.0, 1.0)
 
 
+def probabilities_of(judge: SuccessJudge, data: JudgeFrames, rows: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """p(success) of `frames` standing for these rows of `data`: each read with its episode's
+    first physics frame and target where the judge asks for them (as a trial inside the model
+    gives them: its window starts from the physics scene)."""
+    references = data.frames[data.first_rows(rows)] if judge.cfg.reference else None
+    return judge.probabilities(frames, references, data.row_targets(rows))
+
+
 def figures_of(judge: SuccessJudge, data: JudgeFrames, rows: np.ndarray | None = None,
                frames: np.ndarray | None = None) -> dict:
     """The judge's figures on these rows of `data` (all by default); `frames` (len(rows), …)
     replace the data's frames (the model's), the truth staying physics's."""
     rows = np.arange(len(data)) if rows is None else np.asarray(rows)
     frames = data.frames[rows] if frames is None else frames
-    p = judge.probability(frames) if len(rows) else np.zeros(0)
+    p = probabilities_of(judge, data, rows, frames) if len(rows) else np.zeros(0)
     verdict = p >= judge.cfg.threshold
     truth = data.labels[rows]
     by_scenario = {}
@@ -120,6 +129,9 @@ def train_judge(data: JudgeFrames, out_dir: Path | str, cfg: JudgeConfig | None 
         judge = SuccessJudge(cfg).to(dev)
     if cfg.task != data.task:
         raise JudgeTrainingError(f"the judge is for task {cfg.task!r}, the frames are of {data.task!r}")
+    if data.object_labels.shape[1] != cfg.objects:
+        raise JudgeTrainingError(f"the judge gives {cfg.objects} object logits, the frames label "
+                                 f"{data.object_labels.shape[1]} objects")
     frames = resize_frames(data.frames, cfg.image_size)
     train_rows, val_rows = split_episodes(data, train_cfg.val_fraction)
     pos, neg = (train_rows[data.labels[train_rows] == v] for v in (True, False))
@@ -167,9 +179,11 @@ def train_judge(data: JudgeFrames, out_dir: Path | str, cfg: JudgeConfig | None 
         idx = np.concatenate([pos[torch.randint(len(pos), (half,), generator=gen).numpy()],
                               neg[torch.randint(len(neg), (half,), generator=gen).numpy()]])
         x = frames_to_input(frames[idx])                                     # (B, 3, S, S)
+        if cfg.reference:                                  # beside its episode's first frame
+            x = torch.cat([x, frames_to_input(frames[data.first_rows(idx)])], dim=1)   # (B, 6, S, S)
         if train_cfg.augment:
-            x = augment(x, gen)
-        y = torch.from_numpy(data.labels[idx].astype(np.float32))
+            x = augment(x, gen)                            # the same shift for the frame and the first
+        y = torch.from_numpy(data.object_labels[idx].astype(np.float32))              # (B, objects)
         loss = F.binary_cross_entropy_with_logits(judge(x.to(dev)), y.to(dev))
         optimiser.zero_grad(set_to_none=True)
         loss.backward()

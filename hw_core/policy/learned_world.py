@@ -11,7 +11,8 @@ its frame and torque are the policy's first observation. Each step after that th
 gets what a policy process gets from `world/prediction` (docs/policies.md): the predicted
 frame, `Prediction.action` (the command the step was made for) as q, and τ̂ (zeros for a
 vision-only model); its command steps the model. Success is the judge's verdict on the
-predicted frame (judge.py); the trial ends at the first success (or, with `full`, runs on to
+predicted frame (judge.py; a judge that compares with the start reads each predicted frame
+beside the window's first, physics, frame, and is told the trial's target); the trial ends at the first success (or, with `full`, runs on to
 the cap), or fails at the cap. Then the commands the policy sent are replayed in the trial's
 physics scene (`replay_success`: what they would have done there, free of the judge's error).
 """
@@ -25,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from hw_core.policy.judge import load_judge
+from hw_core.policy.judge import JudgeScene, load_judge
 from hw_core.policy.judge_data import RENDER_SIZE, camera_view
 
 
@@ -52,6 +53,7 @@ class LearnedWorld:
         self.lower, self.upper = self.sim.lower, self.sim.upper
         self.model_id = f"{Path(model_path).parent.name}/{Path(model_path).name}@{model.step}"
         self.obs: Observation | None = None
+        self.judge_scene = JudgeScene()
 
     def reset(self, seed: int) -> Observation:
         sim_obs = self.sim.reset(seed)
@@ -63,6 +65,7 @@ class LearnedWorld:
             frames.append(camera_view(sim_obs.frames[RENDER_SIZE], self.size))
             sim_obs = self.sim.step(hold)
         self.runner.set_context(np.stack(frames), np.tile(hold.astype(np.float32), (context, 1)))
+        self.judge_scene = JudgeScene(reference=frames[0], target=self.task.target_object)
         return self.step(hold)
 
     def step(self, command) -> Observation:
@@ -80,7 +83,7 @@ class LearnedWorld:
         return commands_succeed(self.sim, seed, commands)
 
     def success_probability(self) -> float:
-        return self.judge.probability(self.obs.frame)
+        return self.judge.probability(self.obs.frame, self.judge_scene)
 
     def success(self) -> bool:
         return self.success_probability() >= self.judge.cfg.threshold

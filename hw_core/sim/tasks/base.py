@@ -81,6 +81,16 @@ class Task:
     def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
         return False
 
+    def object_successes(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+        """(objects,) bool: success() as it would be with each object the target (the success
+        judge's labels, hw_core/policy/judge.py); one entry for a task with one target."""
+        return np.array([self.success(model, data)])
+
+    @property
+    def target_object(self) -> int:
+        """Which entry of object_successes() is this episode's success."""
+        return 0
+
     def targets(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict:
         """Facts the play operator aims at (object positions, surfaces); see play.py."""
         return {}

@@ -108,6 +108,13 @@ class KettlebellTask(Task):
     def success(self, model, data) -> bool:
         return bool(self.moved_m(data)[self.target_index] >= self.success_distance_m)
 
+    def object_successes(self, model, data) -> np.ndarray:
+        return self.moved_m(data) >= self.success_distance_m
+
+    @property
+    def target_object(self) -> int:
+        return int(self.target_index)
+
     def targets(self, model, data) -> dict:
         """Each kettlebell: its ball centre [m], ball radius [m] and mass [kg]."""
         return {"kettlebells": [
