@@ -3,7 +3,7 @@
     hapticworld demos list DIR [--json]
     hapticworld demos export DIR --format npz|lerobot --out OUT [--label success|fail|any] [--force]
                              [--kind auto|demos|play]
-    hapticworld demos collect --task wipe|microwave|box_pivot --feedback on|off --episodes N --seed S --out DIR [--judge FILE]
+    hapticworld demos collect --task wipe|microwave|box_pivot|kettlebell --feedback on|off --episodes N --seed S --out DIR [--judge FILE]
                               [--world learned|physics]
     hapticworld demos summary DIR [DIR …]      the Q2 table of the collect.jsonl files under DIRs
 

@@ -37,7 +37,8 @@ import numpy as np
 from hw_core.model.seeds import seed_role
 
 # The rig config each task's demonstrations are collected with.
-COLLECT_CONFIGS = {"wipe": "wipe_demos", "microwave": "microwave_demos", "box_pivot": "box_pivot_demos"}
+COLLECT_CONFIGS = {"wipe": "wipe_demos", "microwave": "microwave_demos", "box_pivot": "box_pivot_demos",
+                   "kettlebell": "kettlebell_demos"}
 EPISODE_CAP_S = 20.0                 # as a policy trial: 200 world steps
 RUN_WAIT_S = 240.0                   # for the rig to reach RUN (a loaded machine starts slowly)
 SETTLE_WAIT_S = 10.0                 # then for the leader to hold the arm at home (ArmSettled)
