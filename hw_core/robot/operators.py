@@ -227,14 +227,44 @@ def _blend(q_from: np.ndarray, q_to: np.ndarray, elapsed_s: float, span_s: float
     return q_from + (0.5 - 0.5 * math.cos(math.pi * f)) * (q_to - q_from)
 
 
-class FeelingWipe:
+class FeelingHand:
+    """What every feeling operator does on each call (t, q, felt torque): it updates what it
+    feels (`_feel`: its task's felt forces, low-passed), takes its next target pose
+    (`_step`), keeps a 10 Hz trace if asked (`_trace_row`), and returns the target with its
+    rate. Subclasses set q_target, trace, _last_t = None and _next_trace = 0 in __init__."""
+
+    feels = True
+
+    def __call__(self, t: float, q: np.ndarray, felt_torque: np.ndarray):
+        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
+        self._last_t = t
+        felt = np.asarray(felt_torque, float)
+        self._feel(dt, felt)
+        previous = self.q_target
+        self.q_target = self._step(t, dt, q, felt)
+        if self.trace is not None and t >= self._next_trace:
+            self._next_trace = t + 0.1
+            self.trace.append(self._trace_row(t))
+        dq_target = (self.q_target - previous) / dt if dt > 0 else np.zeros(N_JOINTS)
+        return self.q_target.copy(), dq_target
+
+    def _feel(self, dt: float, felt: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _step(self, t: float, dt: float, q: np.ndarray, felt: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _trace_row(self, t: float) -> tuple:
+        raise NotImplementedError
+
+
+class FeelingWipe(FeelingHand):
     """The feeling wipe operator: a hand script called (t, q, felt torque). Its phases:
     wait (until the arm is live) → settle → approach (above the first lane) → descend (until
     the push-back reaches the target, or the planned depth when nothing is felt) → stroke
     (the lanes, depth by feel) → lift → home → done. `phase` says where it is; `trace`, when
     given a list, gets (t, phase, s, depth, felt push-back) every 0.1 s."""
 
-    feels = True
     PHASES = ("wait", "settle", "approach", "descend", "stroke", "lift", "home", "done")
 
     def __init__(self, scene: WipeScene, feel: PressFeel = PressFeel(), *, passes: int = 2,
@@ -286,19 +316,13 @@ class FeelingWipe:
     def _enter(self, phase: str, t: float) -> None:
         self.phase, self.phase_since = phase, t
 
-    def __call__(self, t: float, q: np.ndarray, felt_torque: np.ndarray):
-        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
-        self._last_t = t
+    def _feel(self, dt: float, felt: np.ndarray) -> None:
         if self.phase in ("descend", "stroke"):  # the push-back only means something at the board
-            felt = pushback_n(felt_torque, self.path.press_direction(self.s))
-            self.felt_n += (1.0 - math.exp(-dt / self.tau_s)) * (felt - self.felt_n)
-        previous = self.q_target
-        self.q_target = self._step(t, dt, q, felt_torque)
-        if self.trace is not None and t >= self._next_trace:
-            self._next_trace = t + 0.1
-            self.trace.append((round(t, 3), self.phase, round(self.s, 4), round(self.depth, 4), round(self.felt_n, 3)))
-        dq_target = (self.q_target - previous) / dt if dt > 0 else np.zeros(N_JOINTS)
-        return self.q_target.copy(), dq_target
+            pushed = pushback_n(felt, self.path.press_direction(self.s))
+            self.felt_n += (1.0 - math.exp(-dt / self.tau_s)) * (pushed - self.felt_n)
+
+    def _trace_row(self, t: float) -> tuple:
+        return (round(t, 3), self.phase, round(self.s, 4), round(self.depth, 4), round(self.felt_n, 3))
 
     def _step(self, t: float, dt: float, q: np.ndarray, felt_torque: np.ndarray) -> np.ndarray:
         since = t - self.phase_since
@@ -435,7 +459,7 @@ class DoorPath:
                              point=self.tool.tip_offset, iterations=60).q
 
 
-class FeelingMicrowave:
+class FeelingMicrowave(FeelingHand):
     """The feeling microwave operator: a hand script called (t, q, felt torque). From the
     cabinet it saw it reaches for the handle with the gripper open, closes on it, pulls the door
     open along the handle's arc to `feel.open_deg`, lets go, backs off and goes home.
@@ -450,7 +474,6 @@ class FeelingMicrowave:
     to be sure of the grip, and pulls at the same speed. Phases: wait → settle → approach → reach → close → (regrasp → reach →
     close) → pull → hold → release → back → home → done."""
 
-    feels = True
     PHASES = ("wait", "settle", "approach", "reach", "close", "regrasp", "pull", "hold", "release", "back",
               "home", "done")
 
@@ -503,26 +526,19 @@ class FeelingMicrowave:
         q[N_ARM] = gripper
         return q
 
-    def __call__(self, t: float, q: np.ndarray, felt_torque: np.ndarray):
-        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
-        self._last_t = t
-        felt = np.asarray(felt_torque, float)
+    def _feel(self, dt: float, felt: np.ndarray) -> None:
         k = 1.0 - math.exp(-dt / self.tau_s)
         # squeezing the trigger against the bar: the world pushes it back open (toward -q)
         self.squeeze_nm += k * (-felt[N_ARM] - self.squeeze_nm)
         if self.phase == "pull":
             resist = pushback_n(felt, self.path.pull_direction(self.angle, self.radius_m, self.aim))
             self.resist_n += k * (resist - self.resist_n)
-        previous = self.q_target
-        self.q_target = self._step(t, dt, felt)
-        if self.trace is not None and t >= self._next_trace:
-            self._next_trace = t + 0.1
-            self.trace.append((round(t, 3), self.phase, round(math.degrees(self.angle), 2),
-                               round(self.squeeze_nm, 3), round(self.resist_n, 3)))
-        dq_target = (self.q_target - previous) / dt if dt > 0 else np.zeros(N_JOINTS)
-        return self.q_target.copy(), dq_target
 
-    def _step(self, t: float, dt: float, felt: np.ndarray) -> np.ndarray:
+    def _trace_row(self, t: float) -> tuple:
+        return (round(t, 3), self.phase, round(math.degrees(self.angle), 2), round(self.squeeze_nm, 3),
+                round(self.resist_n, 3))
+
+    def _step(self, t: float, dt: float, q: np.ndarray, felt: np.ndarray) -> np.ndarray:
         since = t - self.phase_since
         feels = self.feedback_on   # with feedback off it knows a squeeze not felt says nothing
         if waited_for_live_arm(self, t, since, felt, self.q_target):
@@ -658,7 +674,7 @@ class PivotPath:
         return (self.at(theta, d1) - self.at(theta, d0)) / (d1 - d0)
 
 
-class FeelingPivot:
+class FeelingPivot(FeelingHand):
     """The feeling box_pivot operator: a hand script called (t, q, felt torque). From the box
     it saw it comes down behind the near face, moves in until it feels the face push back, and
     turns the box up about its pivot: the tip follows the face's arc at `turn_deg_s`, keeping
@@ -667,7 +683,6 @@ class FeelingPivot:
     lifts off and goes home. A press that has felt nothing (feedback off) keeps the depth it planned and turns at
     its planned rate. Phases: wait → settle → approach → touch → pivot → lift → home → done."""
 
-    feels = True
     PHASES = ("wait", "settle", "approach", "touch", "pivot", "lift", "home", "done")
 
     def __init__(self, scene: BoxScene, feel: PressFeel = PressFeel(target_n=2.0, low_n=1.0, high_n=6.0,
@@ -716,22 +731,16 @@ class FeelingPivot:
         self.phase, self.phase_since = phase, t
         self._from = self.q_target.copy()
 
-    def __call__(self, t: float, q: np.ndarray, felt_torque: np.ndarray):
-        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
-        self._last_t = t
+    def _feel(self, dt: float, felt: np.ndarray) -> None:
         if self.phase in ("touch", "pivot"):
-            felt = pushback_n(felt_torque, self.path.press_direction(self.theta))
-            self.felt_n += (1.0 - math.exp(-dt / self.tau_s)) * (felt - self.felt_n)
-        previous = self.q_target
-        self.q_target = self._step(t, dt, np.asarray(felt_torque, float))
-        if self.trace is not None and t >= self._next_trace:
-            self._next_trace = t + 0.1
-            self.trace.append((round(t, 3), self.phase, round(math.degrees(self.theta), 2), round(self.depth, 4),
-                               round(self.felt_n, 3)))
-        dq_target = (self.q_target - previous) / dt if dt > 0 else np.zeros(N_JOINTS)
-        return self.q_target.copy(), dq_target
+            pushed = pushback_n(felt, self.path.press_direction(self.theta))
+            self.felt_n += (1.0 - math.exp(-dt / self.tau_s)) * (pushed - self.felt_n)
 
-    def _step(self, t: float, dt: float, felt: np.ndarray) -> np.ndarray:
+    def _trace_row(self, t: float) -> tuple:
+        return (round(t, 3), self.phase, round(math.degrees(self.theta), 2), round(self.depth, 4),
+                round(self.felt_n, 3))
+
+    def _step(self, t: float, dt: float, q: np.ndarray, felt: np.ndarray) -> np.ndarray:
         since = t - self.phase_since
         if waited_for_live_arm(self, t, since, felt, self.q_target):
             return self.home
@@ -895,7 +904,7 @@ class PushFeel:
             raise ValueError(f"push_m {self.push_m} and planned_m {self.planned_m} must lie in (0, 0.15] m")
 
 
-class FeelingPush:
+class FeelingPush(FeelingHand):
     """The feeling kettlebell operator: a hand script called (t, q, felt torque). From the
     kettlebells it saw it picks a push direction clear of the other two (`push_heading`), comes
     down behind the target ball at its centre's height and moves in until it feels the ball
@@ -905,7 +914,6 @@ class FeelingPush:
     away from the finger), it closes in faster until it feels it again. Then it backs off,
     lifts and goes home. Phases: wait → settle → approach → touch → push → back → home → done."""
 
-    feels = True
     PHASES = ("wait", "settle", "approach", "touch", "push", "back", "home", "done")
 
     def __init__(self, scene: KettlebellScene, feel: PushFeel = PushFeel(), *, settle_s: float = 3.0,
@@ -963,21 +971,15 @@ class FeelingPush:
             tip = self.ik.point(self.q_target, self.tool.tip_offset) - self.u * self.standoff_m
             self._backed = self._solve(self.q_target, tip + np.array([0.0, 0.0, 0.06]))
 
-    def __call__(self, t: float, q: np.ndarray, felt_torque: np.ndarray):
-        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
-        self._last_t = t
+    def _feel(self, dt: float, felt: np.ndarray) -> None:
         if self.phase in ("touch", "push"):
-            felt = pushback_n(felt_torque, self.path.direction(self.s))
-            self.felt_n += (1.0 - math.exp(-dt / self.tau_s)) * (felt - self.felt_n)
-        previous = self.q_target
-        self.q_target = self._step(t, dt, np.asarray(felt_torque, float))
-        if self.trace is not None and t >= self._next_trace:
-            self._next_trace = t + 0.1
-            self.trace.append((round(t, 3), self.phase, round(self.s, 4), round(self.felt_n, 3)))
-        dq_target = (self.q_target - previous) / dt if dt > 0 else np.zeros(N_JOINTS)
-        return self.q_target.copy(), dq_target
+            pushed = pushback_n(felt, self.path.direction(self.s))
+            self.felt_n += (1.0 - math.exp(-dt / self.tau_s)) * (pushed - self.felt_n)
 
-    def _step(self, t: float, dt: float, felt: np.ndarray) -> np.ndarray:
+    def _trace_row(self, t: float) -> tuple:
+        return (round(t, 3), self.phase, round(self.s, 4), round(self.felt_n, 3))
+
+    def _step(self, t: float, dt: float, q: np.ndarray, felt: np.ndarray) -> np.ndarray:
         since = t - self.phase_since
         if waited_for_live_arm(self, t, since, felt, self.q_target):
             return self.home
