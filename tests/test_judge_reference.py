@@ -62,6 +62,8 @@ def test_kettlebells_judge_reads_the_first_frame_and_one_logit_per_kettlebell():
     frames = np.zeros((2, 64, 64, 3), np.uint8)
     assert judge.inputs(frames, frames).shape == (2, 6, 64, 64)
     assert judge(judge.inputs(frames, frames)).shape == (2, 3)
+    with pytest.raises(ValueError, match="JudgeScene"):
+        judge.probability(frames)
     with pytest.raises(ValueError, match="beside the episode's first"):
         judge.probability(frames, JudgeScene(target=1))
     with pytest.raises(ValueError, match="target"):

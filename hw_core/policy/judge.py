@@ -193,7 +193,11 @@ class SuccessJudge(nn.Module):
         first frame or tells objects apart)."""
         one = np.asarray(frames).ndim == 3
         frames = np.asarray(frames)[None] if one else np.asarray(frames)
-        scene = scene or JudgeScene()
+        if scene is None:
+            if self.reads_scene:
+                raise ValueError(f"the {self.cfg.task} judge reads the episode's start and target: pass the "
+                                 f"episode's JudgeScene (judge.scene_of_episode)")
+            scene = JudgeScene()
         references = None
         if scene.reference is not None and self.cfg.reference:
             references = np.repeat(np.asarray(scene.reference, np.uint8)[None], len(frames), axis=0)
