@@ -64,6 +64,7 @@ def test_feeling_the_ball_it_pushes_the_target_on_from_where_it_felt_it_and_goes
     assert op.contact_s is not None and -0.02 < op.contact_s < 0.01      # felt where the scene showed it
     others = [m for i, m in enumerate(moved) if i != scene.target_index]
     assert moved[scene.target_index] >= 0.05 and max(others) < 0.005      # only the target moved
+    assert op.path.reaches(0.10)                                          # a push the arm reaches
 
 
 def test_feeling_nothing_it_pushes_to_its_plan(world, scene):
@@ -122,7 +123,7 @@ def test_the_push_direction_keeps_clear_of_the_other_kettlebells():
 
 def test_a_context_that_is_not_kettlebell_is_refused(tmp_path):
     with SimWorld("box_pivot", image_sizes=(64,)) as w:
-        path = generate_context_episode(w, 1, tmp_path / "box.mcap") or tmp_path / "box.mcap"
+        generate_context_episode(w, 1, tmp_path / "box.mcap")
     with pytest.raises(ValueError, match="not kettlebell"):
         KettlebellScene.from_episode(tmp_path / "box.mcap")
 

@@ -68,7 +68,7 @@ def test_kettlebells_judge_reads_the_first_frame_and_one_logit_per_kettlebell():
         judge.probability(frames, JudgeScene(target=1))
     with pytest.raises(ValueError, match="target"):
         judge.probabilities(frames, frames)
-    with pytest.raises(ValueError, match="3 objects"):
+    with pytest.raises(ValueError, match="target 3: the kettlebell judge has objects 0 … 2"):
         judge.probability(frames, JudgeScene(reference=frames[0], target=3))
 
 
@@ -112,17 +112,19 @@ def test_kettlebells_frames_label_each_kettlebell_and_the_scripted_push_moves_th
     assert set(scenarios_for("kettlebell")) == {"solve", "play"}
     with SimWorld("kettlebell", image_sizes=(RENDER_SIZE,)) as world:
         frames, labels, _, objects, target = rollout(world, 5, "solve", 32, steps=120)
-        assert objects.shape == (120, 3) and target == world.task.target_index
-        np.testing.assert_array_equal(objects[:, target], labels)
-        assert not labels[0] and labels.any()
-        path = generate_context_episode(world, 5, tmp_path / "ctx.mcap") or tmp_path / "ctx.mcap"
-        world.reset(5)
-        scene = scene_of_episode(tmp_path / "ctx.mcap", 64)
-        assert scene.target == world.task.target_index and scene.reference.shape == (64, 64, 3)
+        assert objects.shape == (120, 3) and 0 <= target < 3
+        np.testing.assert_array_equal(objects[:, target], labels)     # success() is the target's column
+        assert not labels[0] and labels.any() and not objects[0].any()
+        generate_context_episode(world, 5, tmp_path / "ctx.mcap")
+        scene = scene_of_episode(tmp_path / "ctx.mcap", "kettlebell", 64)
+        assert scene.target == target and scene.reference.shape == (64, 64, 3)
+        with pytest.raises(ValueError, match="not box_pivot"):
+            scene_of_episode(tmp_path / "ctx.mcap", "box_pivot", 64)
 
 
 def test_inside_the_model_the_judge_is_told_the_trials_start_and_target(tmp_path, monkeypatch):
     from hw_core.model.world_model import WorldModel, save_world_model
+    from hw_core.policy.judge_data import RENDER_SIZE, camera_view
     from hw_core.policy.learned_world import LearnedWorld
     from tests.test_model_data import micro_config
     from hw_core.bench.model import fill_zero_branches
@@ -141,6 +143,9 @@ def test_inside_the_model_the_judge_is_told_the_trials_start_and_target(tmp_path
             world.reset(seed)
             p = world.success_probability()
             assert 0.0 <= p <= 1.0
-            assert told[-1].target == world.task.target_index
-            context = world.runner.context_frames
-            assert told[-1].reference.shape == (model.cfg.image_size,) * 2 + (3,) and context >= 1
+            # the trial's start as physics shows it, and its target, from another world reset alike
+            with SimWorld("kettlebell", image_sizes=(RENDER_SIZE,)) as physics:
+                start = physics.reset(seed)
+                first = camera_view(start.frames[RENDER_SIZE], model.cfg.image_size)
+                assert told[-1].target == physics.task.target_index
+            np.testing.assert_array_equal(told[-1].reference, first)

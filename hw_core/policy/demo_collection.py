@@ -262,7 +262,8 @@ def rejudge(attempt: Attempt, judge, contexts: Path | None = None) -> Attempt:
     if judge.reads_scene:
         if contexts is None:
             raise CollectError(f"the {judge.cfg.task} judge reads each episode's start: give the context episodes")
-        scene = scene_of_episode(ensure_context(judge.cfg.task, attempt.seed, Path(contexts)), judge.cfg.image_size)
+        context = ensure_context(judge.cfg.task, attempt.seed, Path(contexts))   # made from the seed if missing
+        scene = scene_of_episode(context, judge.cfg.task, judge.cfg.image_size)
     p = judge.probability(np.ascontiguousarray(demo.frame[..., ::-1]), scene)  # the judge reads BGR
     first = first_success(p, demo.t_s, judge.cfg.threshold)
     return replace(attempt, success=first is not None, first_success_s=first, frames=len(p),
@@ -462,7 +463,7 @@ def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, c
             time.sleep(0.02)
         images = [cv2.imdecode(np.frombuffer(f, np.uint8), cv2.IMREAD_COLOR) for f in frames]
         images = [i for i in images if i is not None]
-        scene = scene_of_episode(context, judge.cfg.image_size) if judge.reads_scene else None
+        scene = scene_of_episode(context, task, judge.cfg.image_size) if judge.reads_scene else None
         probabilities = judge.probability(np.stack(images), scene) if images else np.zeros(0)
         attempt.frames = len(images)
         attempt.p_success_max = float(probabilities.max()) if len(probabilities) else 0.0

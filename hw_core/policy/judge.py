@@ -1,4 +1,4 @@
-"""The success judge: a small frame classifier that says whether a task is done, from one frame.
+"""The success judge: a small frame classifier that says whether a task is done, from a frame.
 
 Inside the learned world model there is no object state, so success there is judged from the
 predicted frame alone (issue 16, item 3). The judge is trained on frames of the physics world
@@ -91,10 +91,11 @@ class JudgeScene:
     target: int = 0
 
 
-def scene_of_episode(path: Path | str, size: int = 64) -> JudgeScene:
-    """The JudgeScene of a simulated episode (a context episode): its first head-camera frame
-    as the world model sees it, and the target its first /sim/object_state names (0 if none).
-    ValueError naming the file if it holds neither."""
+def scene_of_episode(path: Path | str, task: str, size: int = 64) -> JudgeScene:
+    """The JudgeScene of a simulated `task` episode (a context episode): its first head-camera
+    frame as the world model sees it, and the target its first /sim/object_state names (0 for
+    a task with one target). ValueError naming the file if it is another task's, holds neither,
+    or names no target where the task has several."""
     from hw_core.data.episode_reader import read_episode
     from hw_core.model.config import DataConfig
     from hw_core.model.dataset import DatasetError, load_episode
@@ -104,9 +105,13 @@ def scene_of_episode(path: Path | str, size: int = 64) -> JudgeScene:
         _, state = next(read_episode(path).messages("/sim/object_state"))
     except (DatasetError, KeyError, StopIteration) as exc:
         raise ValueError(f"{path}: not a simulated episode with frames and /sim/object_state ({exc})") from None
+    if state.get("task") != task:
+        raise ValueError(f"{path}: a {state.get('task')!r} episode, not {task}")
     if not len(frames):
         raise ValueError(f"{path}: no frame")
     values = dict(zip(state.get("value_names", ()), state.get("values", ())))
+    if TASK_INPUTS.get(task, {}).get("objects", 1) > 1 and "target_index" not in values:
+        raise ValueError(f"{path}: its /sim/object_state names no target_index")
     return JudgeScene(reference=frames[0], target=int(values.get("target_index", 0)))
 
 
@@ -161,7 +166,9 @@ class SuccessJudge(nn.Module):
             return x
         if references is None:
             raise ValueError(f"the {self.cfg.task} judge reads each frame beside the episode's first: "
-                             f"pass the episode's JudgeScene (judge.scene_of_episode)")
+                             f"give the episode's first frame (JudgeScene.reference; judge.scene_of_episode)")
+        if len(references) != len(frames):
+            raise ValueError(f"{len(frames)} frames but {len(references)} first frames")
         return torch.cat([x, frames_to_input(resize_frames(references, self.cfg.image_size))], dim=1)
 
     @torch.no_grad()
@@ -174,8 +181,11 @@ class SuccessJudge(nn.Module):
             raise ValueError(f"the {self.cfg.task} judge tells {self.cfg.objects} objects apart: pass the "
                              f"episode's target (JudgeScene.target)")
         targets = np.zeros(len(frames), int) if targets is None else np.asarray(targets, int)
-        if len(targets) and (targets.min() < 0 or targets.max() >= self.cfg.objects):
-            raise ValueError(f"target {int(targets.max())}: the judge has {self.cfg.objects} objects")
+        if len(targets) != len(frames):
+            raise ValueError(f"{len(frames)} frames but {len(targets)} targets")
+        bad = targets[(targets < 0) | (targets >= self.cfg.objects)]
+        if len(bad):
+            raise ValueError(f"target {int(bad[0])}: the {self.cfg.task} judge has objects 0 … {self.cfg.objects - 1}")
         device = next(self.parameters()).device
         was_training = self.training
         self.eval()

@@ -271,8 +271,10 @@ class JudgeFrames:
     @classmethod
     def load(cls, path: Path | str) -> "JudgeFrames":
         with np.load(path, allow_pickle=False) as z:
-            if int(z["version"]) != DATA_VERSION:
-                raise JudgeDataError(f"{path}: judge frames version {int(z['version'])}, this code makes {DATA_VERSION}")
+            version = int(z["version"])
+            if version != DATA_VERSION:
+                raise JudgeDataError(f"{path}: judge frames version {version}, this code makes {DATA_VERSION}: "
+                                     f"delete the file and `hapticworld train judge` makes them again")
             return cls(frames=z["frames"], labels=z["labels"], episode=z["episode"], step=z["step"],
                        commands=z["commands"], seeds=z["seeds"], scenarios=z["scenarios"],
                        task=str(z["task"]), run_seed=int(z["run_seed"]), object_labels=z["object_labels"],

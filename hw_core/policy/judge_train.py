@@ -32,7 +32,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hw_core.policy.judge import Figures, JudgeConfig, SuccessJudge, frames_to_input, load_judge, resize_frames, save_judge
+from hw_core.policy.judge import Figures, JudgeConfig, SuccessJudge, frames_to_input, load_judge, resize_frames, save_judge, small
 from hw_core.policy.judge_data import JudgeFrames
 
 
@@ -86,7 +86,8 @@ def probabilities_of(judge: SuccessJudge, data: JudgeFrames, rows: np.ndarray, f
     first physics frame and target where the judge asks for them (as a trial inside the model
     gives them: its window starts from the physics scene)."""
     references = data.frames[data.first_rows(rows)] if judge.cfg.reference else None
-    return judge.probabilities(frames, references, data.row_targets(rows))
+    targets = data.row_targets(rows) if judge.cfg.objects > 1 else None
+    return judge.probabilities(frames, references, targets)
 
 
 def figures_of(judge: SuccessJudge, data: JudgeFrames, rows: np.ndarray | None = None,
@@ -125,14 +126,16 @@ def train_judge(data: JudgeFrames, out_dir: Path | str, cfg: JudgeConfig | None 
         saved.steps = train_cfg.steps                  # only the total may change on a resume
         train_cfg = saved
     else:
-        cfg = cfg or JudgeConfig(task=data.task)
+        cfg = cfg or small(data.task)
         judge = SuccessJudge(cfg).to(dev)
     if cfg.task != data.task:
         raise JudgeTrainingError(f"the judge is for task {cfg.task!r}, the frames are of {data.task!r}")
     if data.object_labels.shape[1] != cfg.objects:
-        raise JudgeTrainingError(f"the judge gives {cfg.objects} object logits, the frames label "
-                                 f"{data.object_labels.shape[1]} objects")
+        raise JudgeTrainingError(f"the judge gives {cfg.objects} object logits, the {data.task} frames label "
+                                 f"{data.object_labels.shape[1]} objects (judge.small({data.task!r}) has the "
+                                 f"task's inputs, judge.TASK_INPUTS)")
     frames = resize_frames(data.frames, cfg.image_size)
+    first_rows = data.first_rows(np.arange(len(data)))              # each row's episode's first frame
     train_rows, val_rows = split_episodes(data, train_cfg.val_fraction)
     pos, neg = (train_rows[data.labels[train_rows] == v] for v in (True, False))
     if not len(pos) or not len(neg):
@@ -180,7 +183,7 @@ def train_judge(data: JudgeFrames, out_dir: Path | str, cfg: JudgeConfig | None 
                               neg[torch.randint(len(neg), (half,), generator=gen).numpy()]])
         x = frames_to_input(frames[idx])                                     # (B, 3, S, S)
         if cfg.reference:                                  # beside its episode's first frame
-            x = torch.cat([x, frames_to_input(frames[data.first_rows(idx)])], dim=1)   # (B, 6, S, S)
+            x = torch.cat([x, frames_to_input(frames[first_rows[idx]])], dim=1)   # (B, 6, S, S)
         if train_cfg.augment:
             x = augment(x, gen)                            # the same shift for the frame and the first
         y = torch.from_numpy(data.object_labels[idx].astype(np.float32))              # (B, objects)

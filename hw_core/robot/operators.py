@@ -824,12 +824,12 @@ class KettlebellScene:
         return self.centres[self.target_index], float(self.radii[self.target_index])
 
 
-def push_heading(scene: KettlebellScene, start_xy, push_m: float, standoff_m: float,
-                 clearance_m: float = 0.03, headings: int = 16) -> np.ndarray:
-    """The horizontal unit direction to push the target along: of `headings` evenly spread,
-    the one nearest the direction from `start_xy` (where the hand is) to the target whose push
-    keeps the target, and the hand behind it, `clearance_m` clear of the other kettlebells.
-    ValueError if none does."""
+def clear_headings(scene: KettlebellScene, start_xy, push_m: float, standoff_m: float,
+                   clearance_m: float = 0.03, headings: int = 16):
+    """The horizontal unit directions (3,) to push the target along, of `headings` evenly
+    spread, nearest first to the direction from `start_xy` (where the hand is) to the target,
+    that keep the target's push_m path, and the hand behind it, `clearance_m` clear of the
+    other kettlebells."""
     centre, radius = scene.target
     forward = np.asarray(centre[:2], float) - np.asarray(start_xy, float)[:2]
     forward_angle = math.atan2(forward[1], forward[0])
@@ -839,17 +839,22 @@ def push_heading(scene: KettlebellScene, start_xy, push_m: float, standoff_m: fl
     for angle in angles:
         u = np.array([math.cos(angle), math.sin(angle)])
         hand = centre[:2] - u * (radius + standoff_m)
-        ok = True
+        clear = True
         for i in others:
             c, r = scene.centres[i][:2], float(scene.radii[i])
-            # the target's path: the segment from its centre to push_m along u
-            along = float(np.clip((c - centre[:2]) @ u, 0.0, push_m))
+            along = float(np.clip((c - centre[:2]) @ u, 0.0, push_m))    # the target's path: centre + [0, push_m] u
             if np.linalg.norm(c - (centre[:2] + along * u)) < radius + r + clearance_m or \
                     np.linalg.norm(c - hand) < r + clearance_m:
-                ok = False
+                clear = False
                 break
-        if ok:
-            return np.array([u[0], u[1], 0.0])
+        if clear:
+            yield np.array([u[0], u[1], 0.0])
+
+
+def push_heading(scene: KettlebellScene, start_xy, push_m: float, standoff_m: float, **kw) -> np.ndarray:
+    """The first of clear_headings; ValueError if there is none."""
+    for u in clear_headings(scene, start_xy, push_m, standoff_m, **kw):
+        return u
     raise ValueError("no push direction keeps the target clear of the other kettlebells")
 
 
@@ -865,15 +870,19 @@ class PushPath:
         self.u = np.asarray(u, float)
         self.s = np.linspace(s_from, s_to, max(2, int(math.ceil((s_to - s_from) / spacing_m)) + 1))
         self.q = np.zeros((len(self.s), N_JOINTS))
+        self.errors_m = np.zeros(len(self.s))     # how far each IK solution is from the line
         q = np.asarray(scene.home, float)
-        self.worst_error_m = 0.0
         for k, s in enumerate(self.s):
             result = ik.solve(q, centre + self.u * (s - radius), axis=tool.axis, direction=tool.direction,
                               point=tool.tip_offset, iterations=60 if k == 0 else 20)
             q = result.q
             self.q[k] = q
-            self.worst_error_m = max(self.worst_error_m, float(result.position_error_m))
+            self.errors_m[k] = result.position_error_m
         self.q[:, N_ARM] = scene.home[N_ARM]
+
+    def reaches(self, s_to: float, tolerance_m: float = 0.005) -> bool:
+        """Does the arm reach the line (within tolerance_m) up to s_to?"""
+        return bool(self.errors_m[self.s <= s_to + 1e-9].max() <= tolerance_m)
 
     def at(self, s: float) -> np.ndarray:
         i = float(np.interp(s, self.s, np.arange(len(self.s))))
@@ -929,10 +938,16 @@ class FeelingPush(FeelingHand):
         self.tool = KettlebellTask().tool
         self.home = np.asarray(scene.home, float)
         home_tip = self.ik.point(self.home, self.tool.tip_offset)
-        self.u = push_heading(scene, home_tip[:2], max(feel.push_m, feel.planned_m), standoff_m)
-        # s: the tip past the seen surface; the ball may be felt up to 3 cm early or late
-        self.path = PushPath(self.ik, scene, self.tool, self.u, -standoff_m,
-                             max(feel.planned_m, feel.push_m + 0.03) + 0.01)
+        # The first direction clear of the other kettlebells whose push the arm reaches; the
+        # path runs on past the plan (the ball may be felt up to 3 cm late).
+        planned = max(feel.planned_m, feel.push_m)
+        for u in clear_headings(scene, home_tip[:2], planned, standoff_m):
+            path = PushPath(self.ik, scene, self.tool, u, -standoff_m, max(feel.planned_m, feel.push_m + 0.03) + 0.01)
+            if path.reaches(planned):
+                self.u, self.path = u, path
+                break
+        else:
+            raise ValueError("no push direction clear of the other kettlebells is within the arm's reach")
         self.settle_s, self.approach_s, self.standoff_m = settle_s, approach_s, standoff_m
         self.touch_m_s, self.push_m_s, self.catch_up_m_s = touch_m_s, push_m_s, catch_up_m_s
         self.back_s, self.home_s, self.tau_s = back_s, home_s, feel_time_constant_s
