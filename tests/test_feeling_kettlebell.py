@@ -1,6 +1,6 @@
 """The feeling kettlebell operator (hw_core/robot/operators.py `FeelingPush`), pure (no
 processes): run against the simulated kettlebells themselves, feeling what the leader would
-render of the follower's measured torque (`rendered`, as in tests/test_feeling_microwave.py)."""
+render of the follower's measured torque (tests/feeling.py)."""
 
 import numpy as np
 import pytest
@@ -8,7 +8,7 @@ import pytest
 from hw_core.robot.operators import FeelingPush, KettlebellScene, PushFeel, push_heading
 from hw_core.sim.episodes import generate_context_episode
 from hw_core.sim.follower import SimWorld
-from tests.test_feeling_microwave import rendered
+from tests import feeling
 
 SEED = 103
 
@@ -27,23 +27,11 @@ def scene(world, tmp_path_factory):
 
 
 def drive(world, op: FeelingPush, feedback_on: bool, limit_s: float = 20.0):
-    """The operator's pose commands the follower at 10 Hz (the hand called at 100 Hz between).
-    Returns how far each kettlebell moved [m] by the end, whether success() was reached, and
-    the phases seen."""
-    world.reset(SEED)
-    q, felt, succeeded, phases = world.joint_state()[0], np.zeros(8), False, []
-    for k in range(int(limit_s * 10)):
-        for j in range(10):
-            target, _ = op(k * 0.1 + j * 0.01, q, felt if feedback_on else np.zeros(8))
-        step = world.step(target, render=False)
-        q = step.q
-        felt = rendered(world, step)
-        succeeded = succeeded or world.success()
-        if not phases or phases[-1] != op.phase:
-            phases.append(op.phase)
-        if op.phase == "done":
-            break
-    return world.task.moved_m(world.data), succeeded, phases
+    """tests/feeling.drive on this seed: how far each kettlebell moved [m] by the end, whether
+    success() was reached, and the phases seen."""
+    succeeded = []
+    phases = feeling.drive(world, SEED, op, feedback_on, limit_s, watch=lambda w: succeeded.append(w.success()))
+    return world.task.moved_m(world.data), any(succeeded), phases
 
 
 def test_the_scene_is_the_kettlebells_the_context_starts_with(world, scene):

@@ -11,15 +11,9 @@ from hw_core.config import ConfigError, load_task
 from hw_core.robot.operators import FeelingMicrowave, MicrowaveScene, PullFeel
 from hw_core.sim.episodes import generate_context_episode
 from hw_core.sim.follower import SimWorld
+from tests import feeling
 
 SEED = 101
-GAIN = 0.5
-CLAMP = np.array([6.0, 6.0, 4.0, 4.0, 1.5, 1.5, 1.5, 1.0])
-
-
-def rendered(world, step) -> np.ndarray:
-    """What the leader renders of a follower step, as the demonstrations' rig: −gain·(τ − g), clamped."""
-    return np.clip(-GAIN * (step.tau - world.ik.model.gravity(step.q)), -CLAMP, CLAMP)
 
 
 @pytest.fixture(scope="module")
@@ -36,23 +30,11 @@ def context(world, tmp_path_factory):
 
 
 def drive(world, op: FeelingMicrowave, feedback_on: bool, limit_s: float = 20.0):
-    """The operator's pose commands the follower at 10 Hz (the hand called at 100 Hz between);
-    it feels the rendered follower torque with feedback on, nothing with it off. Returns the
-    largest door angle [deg] and the phases seen."""
-    world.reset(SEED)
-    q, felt, widest, phases = world.joint_state()[0], np.zeros(8), 0.0, []
-    for k in range(int(limit_s * 10)):
-        for j in range(10):
-            target, _ = op(k * 0.1 + j * 0.01, q, felt if feedback_on else np.zeros(8))
-        step = world.step(target, render=False)
-        q = step.q
-        felt = rendered(world, step)
-        widest = max(widest, world.task.door_angle_deg(world.data))
-        if not phases or phases[-1] != op.phase:
-            phases.append(op.phase)
-        if op.phase == "done":
-            break
-    return widest, phases
+    """tests/feeling.drive on this seed: the largest door angle [deg] and the phases seen."""
+    widest = [0.0]
+    phases = feeling.drive(world, SEED, op, feedback_on, limit_s,
+                           watch=lambda w: widest.append(w.task.door_angle_deg(w.data)))
+    return max(widest), phases
 
 
 def test_the_scene_is_the_cabinet_the_context_starts_with(world, context):
