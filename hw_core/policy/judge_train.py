@@ -32,7 +32,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hw_core.policy.judge import Figures, JudgeConfig, SuccessJudge, frames_to_input, load_judge, resize_frames, save_judge, small
+from hw_core.policy.judge import Figures, JudgeConfig, SuccessJudge, load_judge, resize_frames, save_judge, small
 from hw_core.policy.judge_data import JudgeFrames
 
 
@@ -181,9 +181,8 @@ def train_judge(data: JudgeFrames, out_dir: Path | str, cfg: JudgeConfig | None 
     while step < train_cfg.steps:
         idx = np.concatenate([pos[torch.randint(len(pos), (half,), generator=gen).numpy()],
                               neg[torch.randint(len(neg), (half,), generator=gen).numpy()]])
-        x = frames_to_input(frames[idx])                                     # (B, 3, S, S)
-        if cfg.reference:                                  # beside its episode's first frame
-            x = torch.cat([x, frames_to_input(frames[first_rows[idx]])], dim=1)   # (B, 6, S, S)
+        # (B, 3, S, S), or (B, 6, S, S) beside each frame's episode's first
+        x = judge.inputs(frames[idx], frames[first_rows[idx]] if cfg.reference else None)
         if train_cfg.augment:
             x = augment(x, gen)                            # the same shift for the frame and the first
         y = torch.from_numpy(data.object_labels[idx].astype(np.float32))              # (B, objects)
