@@ -50,6 +50,10 @@ def is_loopback(host: str) -> bool:
 class TaskInfo:
     name: str = "unnamed"
     description: str = ""
+    # What the operator or the policy is told to do this episode, e.g. "push the red
+    # kettlebell" (the sim task's `instructions`): logged with each episode (LeRobot's task
+    # string on export) and given to a policy that is conditioned on it. "": none.
+    instruction: str = ""
 
 
 @dataclass

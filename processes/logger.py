@@ -34,6 +34,7 @@ def episode_metadata(cfg, episode_id: str) -> dict[str, str]:
         model_id = inference.predictor
     return {
         "task": cfg.task.name,
+        "instruction": cfg.task.instruction,
         "episode": episode_id,
         "config": json.dumps({k: v for k, v in cfg.to_dict().items() if k != "source_path"}),
         "model_id": model_id,

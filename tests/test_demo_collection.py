@@ -35,6 +35,29 @@ def test_the_overrides_reach_the_rig_config_as_they_were_meant(tmp_path):
     assert cfg.inference.learned.context_episode == cfg.leader.hand.scene_episode == str(context)
 
 
+def test_the_operator_is_told_the_scenes_target_and_each_episode_logs_it(tmp_path):
+    from hw_core.data.scene_start import read_scene_start
+    from hw_core.policy.demo_collection import ensure_context
+    from hw_core.sim.tasks import make_task
+    from processes.logger import episode_metadata
+
+    told = set()
+    for seed in (100, 101, 102, 103):
+        start = read_scene_start(ensure_context("kettlebell", seed, tmp_path), "kettlebell")
+        assert start.instruction == make_task("kettlebell").instructions[start.target]
+        told.add(start.instruction)
+        overrides = rig_overrides(tmp_path / f"kettlebell_s{seed}_context.mcap", start.home, True,
+                                  "tcp/127.0.0.1:7561", task="kettlebell", seed=seed, instruction=start.instruction)
+        cfg = load_task(COLLECT_CONFIGS["kettlebell"], overrides)
+        assert cfg.task.instruction == start.instruction
+        assert episode_metadata(cfg, "ep")["instruction"] == start.instruction
+    assert len(told) > 1                       # the seeds draw different targets
+    wipe = read_scene_start(ensure_context("wipe", 100, tmp_path), "wipe")
+    assert (wipe.target, wipe.instruction) == (0, "wipe the marks off the whiteboard")
+    with pytest.raises(ValueError, match="not kettlebell"):
+        read_scene_start(tmp_path / "wipe_s100_context.mcap", "kettlebell")
+
+
 def test_in_physics_the_rig_steps_the_seeds_own_scene_at_the_models_frame_size(tmp_path):
     context = tmp_path / "ctx.mcap"
     context.write_bytes(b"")

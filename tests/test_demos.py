@@ -37,8 +37,8 @@ def assert_same_demonstration(a, b):
         x, y = getattr(a, name), getattr(b, name)
         assert x.dtype == y.dtype and x.shape == y.shape, (name, x.dtype, y.dtype, x.shape, y.shape)
         np.testing.assert_array_equal(x, y, err_msg=name)  # NaN where NaN, exactly
-    assert (a.episode_id, a.task, a.source, a.label, a.events) == \
-           (b.episode_id, b.task, b.source, b.label, b.events)
+    assert (a.episode_id, a.task, a.instruction, a.source, a.label, a.events) == \
+           (b.episode_id, b.task, b.instruction, b.source, b.label, b.events)
 
 
 # ----------------------------------------------------------------------------- synthetic
@@ -53,7 +53,7 @@ def event(kind, t):
     return EpisodeEvent(kind=kind, episode="", note=f"{kind} note", header=Header(source="viewer", stamp_ns=t))
 
 
-def write_synthetic_episode(path):
+def write_synthetic_episode(path, instruction=""):
     """Ten world steps (100…109) with known values; see the assertions for the rules."""
     pattern = TestPattern(32, 32)
     records = []  # (log time, topic, message, keep the frame record)
@@ -89,7 +89,7 @@ def write_synthetic_episode(path):
             add(t + 50 * MS, "/episode/event", event("success", t + 50 * MS))
     add(T0 + 2000 * MS, "/episode/event", event("stop", T0 + 2000 * MS))
     path.parent.mkdir(parents=True, exist_ok=True)
-    with EpisodeWriter(path, {"task": "synthetic", "episode": "synthetic_ep"}) as writer:
+    with EpisodeWriter(path, {"task": "synthetic", "episode": "synthetic_ep", "instruction": instruction}) as writer:
         for t, topic, msg, with_frame in records:
             out = log_records(topic, msg)
             for record in out if with_frame else out[:1]:
@@ -185,6 +185,26 @@ def test_lerobot_layout(tmp_path):
     assert table.column("timestamp").to_pylist()[1] == pytest.approx(0.1)
     assert table.column("next.done").to_pylist()[:STEPS] == [False] * (STEPS - 1) + [True]
     assert table.column("episode_label").to_pylist() == [1] * (3 * STEPS)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_the_instruction_each_operator_was_told_is_kept_and_is_lerobots_task_string(tmp_path, fmt):
+    told = ["push the red kettlebell", "push the green kettlebell"]
+    demos = []
+    for i, instruction in enumerate(told):
+        write_synthetic_episode(tmp_path / "rec" / f"{i}.mcap", instruction)
+        demos.append(read_demonstration(tmp_path / "rec" / f"{i}.mcap"))
+    assert [d.instruction for d in demos] == told
+    out = export_demos(demos, tmp_path / fmt, fmt)
+    back = read_export(out)
+    assert [(d.task, d.instruction) for d in back] == [("synthetic", t) for t in told]
+    if fmt == "lerobot":
+        import pyarrow.parquet as pq
+
+        episodes = pq.read_table(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
+        assert [e["tasks"] for e in episodes] == [[t] for t in told]
+        tasks = pq.read_table(out / "meta" / "tasks.parquet").to_pylist()
+        assert [t["__index_level_0__"] for t in tasks] == told
 
 
 def test_cli_lists_and_exports(tmp_path, capsys):

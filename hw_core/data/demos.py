@@ -89,6 +89,7 @@ class Demonstration:
     feedback_on: np.ndarray
     feedback_enabled: np.ndarray
     mode: np.ndarray
+    instruction: str = ""             # what the operator was told ("push the red kettlebell"; "" if not logged)
 
     @property
     def steps(self) -> int:
@@ -245,7 +246,7 @@ def _demonstration(ep: Episode) -> Demonstration:
         rows["mode"].append(statuses[s][1]["mode"] if s >= 0 else "")
     return Demonstration(
         episode_id=_episode_id(ep), task=ep.metadata.get("task", ""), source=str(ep.path),
-        label=label, events=events, **_typed_arrays(rows))
+        label=label, events=events, instruction=ep.metadata.get("instruction", ""), **_typed_arrays(rows))
 
 
 def _typed_arrays(rows: dict[str, list]) -> dict[str, np.ndarray]:
@@ -314,8 +315,8 @@ def read_export(out: Path) -> list[Demonstration]:
 
 
 def _episode_meta(d: Demonstration) -> dict:
-    return {"episode_id": d.episode_id, "task": d.task, "source": d.source, "label": d.label,
-            "events": d.events, "steps": d.steps}
+    return {"episode_id": d.episode_id, "task": d.task, "instruction": d.instruction, "source": d.source,
+            "label": d.label, "events": d.events, "steps": d.steps}
 
 
 # ---- npz: one compressed file per episode, self-describing, and an index
@@ -342,7 +343,7 @@ def _read_npz(out: Path) -> list[Demonstration]:
             arrays = {f: z[f] for f in ARRAY_FIELDS}
         demos.append(Demonstration(
             episode_id=meta["episode_id"], task=meta["task"], source=meta["source"],
-            label=meta["label"], events=meta["events"], **arrays))
+            label=meta["label"], events=meta["events"], instruction=meta.get("instruction", ""), **arrays))
     return demos
 
 
@@ -380,8 +381,11 @@ def _lerobot_episode(d: Demonstration):
     columns["next.done"] = np.arange(n) == n - 1
     meta = {"hapticworld/episode_id": d.episode_id, "hapticworld/source": d.source,
             "hapticworld/label": d.label, "hapticworld/events": json.dumps(d.events),
-            "hapticworld/feedback_on_fraction": d.feedback_on_fraction}
-    return v3.Episode(task=d.task, columns=columns, images={IMAGE_KEY: d.frame}, meta=meta)
+            "hapticworld/feedback_on_fraction": d.feedback_on_fraction,
+            "hapticworld/task": d.task, "hapticworld/instruction": d.instruction}
+    # LeRobot conditions a policy on the episode's task string: the instruction where one was
+    # logged ("push the red kettlebell"), else the task's name.
+    return v3.Episode(task=d.instruction or d.task, columns=columns, images={IMAGE_KEY: d.frame}, meta=meta)
 
 
 def _export_lerobot(demos: list[Demonstration], out: Path, fps: float) -> None:
@@ -414,9 +418,10 @@ def _read_lerobot(out: Path) -> list[Demonstration]:
             rows = {"frame": [_decode_rgb(dataset.image_bytes(c), str(out)) for c in table[IMAGE_KEY]],
                     **{f: table[LEROBOT_COLUMNS[f]] for f in ARRAY_FIELDS if f != "frame"}}
             demos.append(Demonstration(
-                episode_id=entry["hapticworld/episode_id"], task=entry["tasks"][0],
+                episode_id=entry["hapticworld/episode_id"], task=entry.get("hapticworld/task", entry["tasks"][0]),
                 source=entry["hapticworld/source"], label=entry["hapticworld/label"],
-                events=json.loads(entry["hapticworld/events"]), **_typed_arrays(rows)))
+                events=json.loads(entry["hapticworld/events"]),
+                instruction=entry.get("hapticworld/instruction", ""), **_typed_arrays(rows)))
     except v3.LeRobotFormatError as exc:
         raise DemoError(str(exc)) from None
     return demos

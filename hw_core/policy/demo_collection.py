@@ -69,16 +69,17 @@ def episode_name(task: str, feedback_on: bool, seed: int, world: str = "learned"
 
 
 def rig_overrides(context: Path, home, feedback_on: bool, hub: str, world: str = "learned",
-                  task: str = "wipe", seed: int = 0) -> dict:
+                  task: str = "wipe", seed: int = 0, instruction: str = "") -> dict:
     """The rig config's overrides: the seed's context for the model and the hand, the hand's
     home at the context's pose (the model's world does not jump at the first command), feedback,
-    the hub; in physics, the physics predictor on the seed's scene (the scene the context shows:
-    both reset from the seed itself)."""
+    the hub, what the operator is told (logged with the episode: which kettlebell); in physics,
+    the physics predictor on the seed's scene (the scene the context shows: both reset from the
+    seed itself)."""
     if world not in WORLDS:
         raise CollectError(f"world {world!r}: one of {', '.join(WORLDS)}")
     overrides = {"inference.learned.context_episode": str(context), "leader.hand.scene_episode": str(context),
                  "leader.hand.home": [round(float(v), 6) for v in home], "feedback.enabled": bool(feedback_on),
-                 "transport.hub": hub}
+                 "transport.hub": hub, "task.instruction": instruction}
     if world == "physics":
         overrides |= {"inference.predictor": "physics", "inference.physics.task": task,
                       "inference.physics.seed": int(seed), "inference.physics.image_size": PHYSICS_IMAGE_SIZE}
@@ -321,14 +322,6 @@ def ensure_context(task: str, seed: int, directory: Path) -> Path:
     return path
 
 
-def context_home(path: Path) -> list[float]:
-    """Where the context holds the arm: its first commanded pose."""
-    from hw_core.data.episode_reader import read_episode
-
-    _, command = next(read_episode(path).messages("/follower/cmd"))
-    return [float(v) for v in command["q"]]
-
-
 def hapticworld_command() -> list[str]:
     return [str(Path(sys.executable).parent / "hapticworld")]
 
@@ -390,6 +383,7 @@ def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, c
 
     from hw_core import topics
     from hw_core.config import load_task
+    from hw_core.data.scene_start import read_scene_start
     from hw_core.policy.judge import scene_of_episode
     from schemas import EpisodeEvent
 
@@ -397,8 +391,9 @@ def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, c
     name = episode_name(task, feedback_on, seed, world)
     attempt = Attempt(seed=seed, feedback="on" if feedback_on else "off", episode=name, world=world)
     context = ensure_context(task, seed, contexts)
-    home = context_home(context)
-    overrides = rig_overrides(context.resolve(), home, feedback_on, hub, world, task, seed)
+    start = read_scene_start(context, task)
+    home = [float(v) for v in start.home]
+    overrides = rig_overrides(context.resolve(), home, feedback_on, hub, world, task, seed, start.instruction)
     config = COLLECT_CONFIGS[task]
     cfg = load_task(config, overrides)
     rig_dir = Path(out) / "rigs" / name

@@ -96,23 +96,18 @@ def scene_of_episode(path: Path | str, task: str, size: int = 64) -> JudgeScene:
     frame as the world model sees it, and the target its first /sim/object_state names (0 for
     a task with one target). ValueError naming the file if it is another task's, holds neither,
     or names no target where the task has several."""
-    from hw_core.data.episode_reader import read_episode
+    from hw_core.data.scene_start import read_scene_start
     from hw_core.model.config import DataConfig
     from hw_core.model.dataset import DatasetError, load_episode
 
+    start = read_scene_start(path, task)
     try:
         frames = load_episode(Path(path), DataConfig(), size)["frames"]
-        _, state = next(read_episode(path).messages("/sim/object_state"))
-    except (DatasetError, KeyError, StopIteration) as exc:
-        raise ValueError(f"{path}: not a simulated episode with frames and /sim/object_state ({exc})") from None
-    if state.get("task") != task:
-        raise ValueError(f"{path}: a {state.get('task')!r} episode, not {task}")
+    except DatasetError as exc:
+        raise ValueError(f"{path}: no frames the world model can read ({exc})") from None
     if not len(frames):
         raise ValueError(f"{path}: no frame")
-    values = dict(zip(state.get("value_names", ()), state.get("values", ())))
-    if TASK_INPUTS.get(task, {}).get("objects", 1) > 1 and "target_index" not in values:
-        raise ValueError(f"{path}: its /sim/object_state names no target_index")
-    return JudgeScene(reference=frames[0], target=int(values.get("target_index", 0)))
+    return JudgeScene(reference=frames[0], target=start.target)
 
 
 CONFIGS = {"small": small, "tiny": tiny}

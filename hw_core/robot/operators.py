@@ -35,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hw_core.data.scene_start import read_scene_start
+
 N_JOINTS = 8
 N_ARM = 7
 
@@ -90,27 +92,6 @@ def arm_is_live(felt_torque: np.ndarray, gravity: np.ndarray, ratio: float = 0.3
     return float(np.linalg.norm(np.asarray(felt_torque)[:N_ARM])) <= ratio * weight
 
 
-def scene_start(path: Path | str, task: str) -> tuple[dict, np.ndarray, dict]:
-    """The start of a simulated episode of `task` (a context episode): {object name: pose
-    (x y z qw qx qy qz)} from its first /sim/object_state, its first commanded pose (8,), and
-    that state's task values (e.g. kettlebell's target_index). ValueError naming the file if it
-    is not one."""
-    from hw_core.data.episode_reader import read_episode
-
-    ep = read_episode(path)
-    try:
-        _, state = next(ep.messages("/sim/object_state"))
-        _, command = next(ep.messages("/follower/cmd"))
-    except (KeyError, StopIteration):
-        raise ValueError(f"{path}: not a simulated episode with /sim/object_state and /follower/cmd "
-                         f"(make one with `hapticworld sim context --task {task}`)") from None
-    if state.get("task") != task:
-        raise ValueError(f"{path}: a {state.get('task')!r} episode, not {task}")
-    poses = np.asarray(state["poses"], float).reshape(len(state["names"]), 7)
-    return dict(zip(state["names"], poses)), np.asarray(command["q"], float), \
-        dict(zip(state.get("value_names", ()), state.get("values", ())))
-
-
 def waited_for_live_arm(op, t: float, since: float, felt, q) -> bool:
     """The first two phases of every feeling operator: "wait" until the arm comes alive (its
     weight off the hand, held 0.3 s: not a passing swing), then "settle" `op.settle_s` at home;
@@ -146,7 +127,8 @@ class WipeScene:
         /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
         from hw_core.sim.tasks.wipe import BOARD_HALF_M
 
-        by_name, home, _ = scene_start(path, "wipe")
+        start = read_scene_start(path, "wipe")
+        by_name, home = start.poses, start.home
         marks = np.array([p[:2] for name, p in by_name.items() if name.startswith("mark_")])
         return cls(home=home, surface_z=float(by_name["board"][2] + BOARD_HALF_M[2]), marks_xy=marks)
 
@@ -378,7 +360,8 @@ class MicrowaveScene:
     def from_episode(cls, path: Path | str) -> "MicrowaveScene":
         """The scene at the start of a simulated `microwave` episode (a context episode): its
         first /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
-        by_name, home, _ = scene_start(path, "microwave")
+        start = read_scene_start(path, "microwave")
+        by_name, home = start.poses, start.home
         cabinet = by_name["microwave"]
         return cls(home=home, hinge=cabinet[:3].copy(), yaw=float(2.0 * math.atan2(cabinet[6], cabinet[3])))
 
@@ -628,7 +611,8 @@ class BoxScene:
         first /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
         from hw_core.sim.tasks.box_pivot import BOX_HALF_M
 
-        by_name, home, _ = scene_start(path, "box_pivot")
+        start = read_scene_start(path, "box_pivot")
+        by_name, home = start.poses, start.home
         box = by_name["box"]
         yaw = 2.0 * math.atan2(box[6], box[3])
         u = np.array([math.cos(yaw), math.sin(yaw), 0.0])
@@ -810,13 +794,12 @@ class KettlebellScene:
         first /sim/object_state and /follower/cmd. ValueError naming the file if it has none."""
         from hw_core.sim.tasks.kettlebell import BASE_HALF_HEIGHT_M, MASSES_KG, ball_radius, body_name
 
-        by_name, home, values = scene_start(path, "kettlebell")
-        if "target_index" not in values:
-            raise ValueError(f"{path}: its /sim/object_state names no target_index")
+        start = read_scene_start(path, "kettlebell")
+        by_name, home = start.poses, start.home
         radii = np.array([ball_radius(m) for m in MASSES_KG])
         centres = np.array([by_name[body_name(i)][:3] + [0.0, 0.0, BASE_HALF_HEIGHT_M + r]
                             for i, r in enumerate(radii)])
-        return cls(home=home, centres=centres, radii=radii, target_index=int(values["target_index"]))
+        return cls(home=home, centres=centres, radii=radii, target_index=start.target)
 
     @property
     def target(self) -> tuple[np.ndarray, float]:

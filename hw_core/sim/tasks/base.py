@@ -38,6 +38,10 @@ class Task:
 
     name: str = "task"
     tool: ToolUse = field(default_factory=ToolUse)
+    # What a person (or a policy) is told to do, one per object that can be the target, in
+    # object order (LeRobot's per-episode task string; a policy of a task with several is
+    # conditioned on it, hw_core/policy/act.py).
+    instructions: tuple[str, ...] = ("",)
 
     # ---- scene text (before compiling)
     def assets_xml(self) -> str:
@@ -90,6 +94,11 @@ class Task:
     def target_object(self) -> int:
         """Which entry of object_successes() is this episode's success."""
         return 0
+
+    @property
+    def instruction(self) -> str:
+        """This episode's instruction: the one of its target."""
+        return self.instructions[self.target_object]
 
     def targets(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict:
         """Facts the play operator aims at (object positions, surfaces); see play.py."""

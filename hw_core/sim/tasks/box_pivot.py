@@ -42,6 +42,7 @@ YAW = (-0.25, 0.25)                # rad
 @dataclass
 class BoxPivotTask(Task):
     name: str = "box_pivot"
+    instructions: tuple[str, ...] = ("pivot the box upright",)
     tool: ToolUse = field(default_factory=lambda: ToolUse(home_tip=(0.18, -0.2, 0.47)))
 
     def assets_xml(self) -> str:

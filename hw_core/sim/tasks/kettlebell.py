@@ -21,7 +21,8 @@ from hw_core.sim.scene import TABLE_TOP_Z
 from hw_core.sim.tasks.base import Task, ToolUse, body_pose, set_free_pose, yaw_quat
 
 MASSES_KG = (2.3, 4.5, 6.8)
-COLOURS = ("0.30 0.75 0.25 1", "0.20 0.35 0.85 1", "0.85 0.15 0.12 1")  # green, blue, red
+COLOURS = ("0.30 0.75 0.25 1", "0.20 0.35 0.85 1", "0.85 0.15 0.12 1")
+COLOUR_NAMES = ("green", "blue", "red")
 IRON_DENSITY = 7200.0     # kg/m^3
 BALL_MASS_SHARE = 0.85    # the rest is the handle
 FRICTION = 0.35           # base on the table
@@ -44,6 +45,7 @@ def body_name(index: int) -> str:
 @dataclass
 class KettlebellTask(Task):
     name: str = "kettlebell"
+    instructions: tuple[str, ...] = tuple(f"push the {c} kettlebell" for c in COLOUR_NAMES)
     tool: ToolUse = field(default_factory=lambda: ToolUse(home_tip=(0.22, -0.2, 0.47)))
     success_distance_m: float = SUCCESS_DISTANCE_M
 

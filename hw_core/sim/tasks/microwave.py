@@ -73,6 +73,7 @@ def door_outward_normal(yaw: float, angle: float) -> np.ndarray:
 @dataclass
 class MicrowaveTask(Task):
     name: str = "microwave"
+    instructions: tuple[str, ...] = ("open the microwave door",)
     # Tool pointing forward and a little down (fingers open along ~world y, across the vertical
     # bar); the tip is the grasp point between the pads, 2 cm in from the fingertips (the pads
     # meet at hand y = 0.006, robot_mjcf.py).

@@ -64,6 +64,7 @@ def pad_normal_in_tcp() -> tuple[float, float, float]:
 @dataclass
 class WipeTask(Task):
     name: str = "wipe"
+    instructions: tuple[str, ...] = ("wipe the marks off the whiteboard",)
     tool: ToolUse = field(default_factory=lambda: ToolUse(
         axis=pad_normal_in_tcp(), direction=(0.0, 0.0, -1.0), tip_offset=pad_contact_point_in_tcp(),
         gripper_closed_rad=GRIPPER_ON_HANDLE_RAD + 0.08, gripper_start_rad=GRIPPER_ON_HANDLE_RAD,
