@@ -47,10 +47,13 @@ def main(argv=None) -> int:
         try:
             torch.set_num_threads(p.threads)
             limits = RobotModel.load(cfg.robot.mount).limits
+            problem = f"cannot load {p.checkpoint}"
             runner = PolicyRunner(cfg.resolve(p.checkpoint), device=p.device, lower=limits.lower,
                                   upper=limits.upper, max_step_rad=p.max_step_rad)
+            problem = f"{p.checkpoint} is not told what to do ([task] instruction)"
+            runner.instruct(cfg.task.instruction)       # which kettlebell, for a policy trained on several
         except Exception as exc:  # noqa: BLE001 - a missing or broken policy is reported, not a crash loop
-            rt.set_health("error", f"policy: cannot load {p.checkpoint}: {exc}")
+            rt.set_health("error", f"policy: {problem}: {exc}")
             rt.heartbeat(force=True)
             rt.log.error("%s", rt.health_message)
             time.sleep(0.5)  # let the heartbeat carry the reason to the supervisor
@@ -64,8 +67,9 @@ def main(argv=None) -> int:
             images = rt.transport.subscriber(topics.camera_image(cfg.camera.name), keep_all=False)
             follower = rt.transport.subscriber(topics.FOLLOWER_STATE)
         pub = rt.transport.publisher(topics.FOLLOWER_CMD)
-        rt.log.info("policy %s (%s, %s), reading %s", runner.name, runner.cfg.name,
-                    "image only" if runner.cfg.image_only else "frame + q + torques", source)
+        rt.log.info("policy %s (%s, %s), reading %s%s", runner.name, runner.cfg.name,
+                    "image only" if runner.cfg.image_only else "frame + q + torques", source,
+                    f", told {runner.instruction!r}" if runner.cfg.instructions else "")
 
         status_timeout_s = cfg.safety.status_timeout_ms / 1000
         mode, status_at = "STARTING", -np.inf

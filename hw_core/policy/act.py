@@ -3,7 +3,8 @@
     image (B, 3, S, S) ─ ImageEncoder ─→ g² tokens ┐
     q (B, 8)        ─ normalise, Linear ─→ 1 token │
     τ (B, 8)        ─ normalise, Linear ─→ 1 token ├─ + positions ─ transformer encoder ─→ memory
-    z (B, latent)   ─ Linear ─────────────→ 1 token ┘   (τ's token is absent when image_only)
+    z (B, latent)   ─ Linear ─────────────→ 1 token │   (τ's token is absent when image_only)
+    instruction (B,) ─ Embedding ─────────→ 1 token ┘   (only with cfg.instructions: its index)
     k learned queries ─ transformer decoder (cross-attends to memory) ─ Linear ─→ (B, k, 8)
 
 The output is the normalised chunk (`target_n`): with action_mode "delta" (the default) each
@@ -41,7 +42,8 @@ class ACTPolicy(nn.Module):
         self.q_in = nn.Linear(N_JOINTS, d)
         self.tau_in = None if cfg.image_only else nn.Linear(N_JOINTS, d)
         self.z_in = nn.Linear(cfg.latent_dim, d)
-        n_state = 3 if self.tau_in is not None else 2          # z, q (, τ)
+        self.instruction_in = nn.Embedding(len(cfg.instructions), d) if cfg.instructions else None
+        n_state = 2 + (self.tau_in is not None) + (self.instruction_in is not None)   # z, q (, τ) (, instruction)
         self.state_pos = nn.Parameter(torch.zeros(1, n_state, d))
         nn.init.normal_(self.state_pos, std=0.02)
         enc = nn.TransformerEncoderLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout, batch_first=True, norm_first=True)
@@ -90,29 +92,35 @@ class ACTPolicy(nn.Module):
         return x * self.q_std + self.q_mean
 
     # ------------------------------------------------------------------ the network
-    def decode(self, image, q_n, tau_n, z) -> torch.Tensor:
-        """image (B, 3, S, S), q_n, tau_n (B, 8) normalised, z (B, latent) → (B, k, 8) normalised."""
+    def decode(self, image, q_n, tau_n, z, instruction=None) -> torch.Tensor:
+        """image (B, 3, S, S), q_n, tau_n (B, 8) normalised, z (B, latent), instruction (B,) int
+        (the index in cfg.instructions; with instructions only) → (B, k, 8) normalised."""
         state = [self.z_in(z), self.q_in(q_n)]
         if self.tau_in is not None:
             state.append(self.tau_in(tau_n))
-        tokens = torch.cat([torch.stack(state, 1) + self.state_pos, self.image(image)], 1)  # (B, 2|3 + g², d)
+        if self.instruction_in is not None:
+            if instruction is None:
+                raise ValueError(f"this policy is told what to do: give one of its instructions "
+                                 f"({', '.join(map(repr, self.cfg.instructions))})")
+            state.append(self.instruction_in(instruction))
+        tokens = torch.cat([torch.stack(state, 1) + self.state_pos, self.image(image)], 1)  # (B, n_state + g², d)
         memory = self.encoder(tokens)
         h = self.decoder(self.queries.expand(image.shape[0], -1, -1), memory)               # (B, k, d)
         return self.head(h)
 
-    def forward(self, image, q, tau, actions=None, pad=None):
+    def forward(self, image, q, tau, actions=None, pad=None, instruction=None):
         """Training (actions given: (B, k, 8) rad, pad (B, k) bool): (chunk_n, μ, logvar);
         inference (actions None): (chunk_n, None, None) with z = 0."""
         q_n, tau_n = self.norm_q(q), (tau - self.tau_mean) / self.tau_std
         if actions is None:
             z = torch.zeros(q.shape[0], self.cfg.latent_dim, device=q.device)
-            return self.decode(image, q_n, tau_n, z), None, None
+            return self.decode(image, q_n, tau_n, z, instruction), None, None
         mu, logvar = self.latent(q_n, self.target_n(q, actions), pad)
-        return self.decode(image, q_n, tau_n, sample_latent(mu, logvar)), mu, logvar
+        return self.decode(image, q_n, tau_n, sample_latent(mu, logvar), instruction), mu, logvar
 
-    def loss(self, image, q, tau, actions, pad) -> tuple[torch.Tensor, dict[str, float]]:
+    def loss(self, image, q, tau, actions, pad, instruction=None) -> tuple[torch.Tensor, dict[str, float]]:
         """ACT's loss: L1 over the real entries of the normalised chunk (target_n) + kl_weight · KL."""
-        pred, mu, logvar = self(image, q, tau, actions, pad)
+        pred, mu, logvar = self(image, q, tau, actions, pad, instruction)
         real = (~pad).unsqueeze(-1).float()                                     # (B, k, 1)
         l1 = ((pred - self.target_n(q, actions)).abs() * real).sum() / (real.sum() * N_JOINTS).clamp_min(1.0)
         kl = kl_divergence(mu, logvar)
@@ -120,10 +128,21 @@ class ACTPolicy(nn.Module):
         return total, {"loss": float(total.detach()), "l1": float(l1.detach()), "kl": float(kl.detach())}
 
     @torch.no_grad()
-    def predict(self, image, q, tau) -> torch.Tensor:
-        """(B, 3, S, S), (B, 8), (B, 8) → the chunk (B, k, 8) in rad, z = 0."""
-        pred, _, _ = self(image, q, tau)
+    def predict(self, image, q, tau, instruction=None) -> torch.Tensor:
+        """(B, 3, S, S), (B, 8), (B, 8) (, (B,) int) → the chunk (B, k, 8) in rad, z = 0."""
+        pred, _, _ = self(image, q, tau, instruction=instruction)
         return self.chunk_rad(q, pred)
+
+    def instruction_index(self, instruction: str) -> int | None:
+        """The index of `instruction` among the policy's (None for a policy without them);
+        ValueError naming those it knows if it is not one."""
+        if not self.cfg.instructions:
+            return None
+        if instruction not in self.cfg.instructions:
+            raise ValueError(f"instruction {instruction!r}: this policy was trained on "
+                             f"{', '.join(map(repr, self.cfg.instructions))}"
+                             + (" (none given: set [task] instruction)" if not instruction else ""))
+        return self.cfg.instructions.index(instruction)
 
     @property
     def parameter_count(self) -> int:

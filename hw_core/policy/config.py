@@ -22,6 +22,10 @@ class PolicyConfig:
     name: str = "small"
     image_size: int = 64                  # frames are resized to image_size × image_size (BGR)
     image_only: bool = False              # True: the torques are not an input (the image-only variant)
+    # What the policy can be told to do (the episodes' instructions, e.g. "push the red
+    # kettlebell"), one learned token each: set by training when its episodes were told more
+    # than one thing (kettlebell: which of three; the frame does not say). Empty: no token.
+    instructions: list[str] = field(default_factory=list)
     chunk: int = 10                       # k: future commanded positions per prediction (1 s at 10 Hz)
     # What the head predicts: "delta", each of the k commands as its offset from the command in
     # force (q), normalised per chunk step and joint by the training set's offsets (the same
@@ -68,6 +72,9 @@ class PolicyConfig:
             bad(f"action_mode must be one of {', '.join(ACTION_MODES)}, not {self.action_mode!r}")
         if self.kl_weight < 0 or self.ensemble_m < 0:
             bad("kl_weight and ensemble_m must be ≥ 0")
+        if len(self.instructions) == 1 or len(set(self.instructions)) != len(self.instructions) \
+                or not all(isinstance(i, str) and i for i in self.instructions):
+            bad("instructions must be empty, or two or more different non-empty strings")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -18,6 +18,11 @@ The joint-position input is the commanded configuration in force (what the world
 toward): it exists in every world (inside the model there is no measured pose), and the
 policy process and `eval policy` feed the same quantity.
 
+Each episode's instruction (what its operator was told, Demonstration.instruction; the play
+episode's logged one) becomes an input when the episodes were told more than one thing
+(`instruction_vocabulary`: kettlebell's "push the red kettlebell"), as LeRobot conditions a
+policy on its task string.
+
 Training leaves out each episode's idle start (`trim_idle_start`, `TrainConfig.idle_start_rad`).
 A sample is step j with its target chunk action[j+1 … j+k]; entries past the episode's end
 (or NaN, where a recording lacks them) are padding, masked out of the loss. Steps whose q or
@@ -51,6 +56,7 @@ class PolicyEpisode:
     tau: np.ndarray           # (n, 8) float32 N·m
     actions: np.ndarray       # (n, 8) float32 rad
     label: str = ""
+    instruction: str = ""     # what its operator was told ("" if nothing was logged)
 
 
 def _resize(frames: np.ndarray, size: int) -> np.ndarray:
@@ -63,7 +69,7 @@ def _from_demonstration(d, size: int, name: str) -> PolicyEpisode:
     bgr = np.ascontiguousarray(np.asarray(d.frame)[..., ::-1])        # RGB → BGR
     state = np.asarray(d.state, np.float32)
     return PolicyEpisode(name, "demonstration", _resize(bgr, size), state,
-                         np.asarray(d.tau_hat, np.float32), state.copy(), d.label)
+                         np.asarray(d.tau_hat, np.float32), state.copy(), d.label, d.instruction)
 
 
 def load_episodes(data_dir: Path | str, image_size: int, label: str = "any", log=None) -> list[PolicyEpisode]:
@@ -101,13 +107,14 @@ def load_episodes(data_dir: Path | str, image_size: int, label: str = "any", log
                 log(f"reading episode {i + 1}/{len(paths)}: {path.name}")
             name = path.relative_to(data_dir).as_posix()
             try:
-                if "/world/prediction" in read_episode(path).topics():
+                recording = read_episode(path)
+                if "/world/prediction" in recording.topics():
                     episodes.append(_from_demonstration(read_demonstration(path), image_size, name))
                 else:
                     ep = load_episode(path, DataConfig(), image_size)
                     a = ep["actions"].astype(np.float32)
                     episodes.append(PolicyEpisode(name, "play", ep["frames"], a, ep["torques"].astype(np.float32),
-                                                  a.copy()))
+                                                  a.copy(), instruction=recording.metadata.get("instruction", "")))
             except (DemoError, DatasetError, EpisodeReadError) as exc:
                 raise PolicyDataError(f"{path}: {exc}") from None
     if label == "success":
@@ -135,18 +142,39 @@ def trim_idle_start(ep: PolicyEpisode, leave_rad: float) -> PolicyEpisode:
     if start == 0:
         return ep
     return PolicyEpisode(ep.name, ep.kind, ep.frames[start:], ep.q[start:], ep.tau[start:], ep.actions[start:],
-                         ep.label)
+                         ep.label, ep.instruction)
+
+
+def instruction_vocabulary(episodes: list[PolicyEpisode]) -> list[str]:
+    """The instructions a policy trained on these episodes is told (PolicyConfig.instructions):
+    their different ones, sorted, when there are two or more; else none (one instruction for
+    every episode tells the policy nothing). PolicyDataError naming an episode that logged none
+    when others did."""
+    told = sorted({e.instruction for e in episodes if e.instruction})
+    if len(told) < 2:
+        return []
+    untold = [e.name for e in episodes if not e.instruction]
+    if untold:
+        raise PolicyDataError(f"{len(untold)} episodes logged no instruction while the others were told "
+                              f"{', '.join(map(repr, told))} (e.g. {untold[0]}): a policy of these must be told "
+                              f"which; record them with `hapticworld demos collect`, which logs it")
+    return told
 
 
 class ChunkSamples:
     """All samples of a list of episodes, as arrays: sample i is row obs[i] with its chunk.
 
-    frames (N, S, S, 3) uint8; q, tau (N, 8); chunks (N, k, 8) rad; pad (N, k) bool.
+    frames (N, S, S, 3) uint8; q, tau (N, 8); chunks (N, k, 8) rad; pad (N, k) bool;
+    instruction (N,) int64, the episode's index in `instructions` (0 when there are none).
     """
 
-    def __init__(self, episodes: list[PolicyEpisode], chunk: int):
-        frames, q, tau, chunks, pad = [], [], [], [], []
+    def __init__(self, episodes: list[PolicyEpisode], chunk: int, instructions: list[str] = ()):
+        frames, q, tau, chunks, pad, told = [], [], [], [], [], []
         for ep in episodes:
+            if instructions and ep.instruction not in instructions:
+                raise PolicyDataError(f"{ep.name}: instruction {ep.instruction!r} is not one of the policy's "
+                                      f"({', '.join(map(repr, instructions))})")
+            index = list(instructions).index(ep.instruction) if instructions else 0
             n = len(ep.frames)
             for j in range(n - 1):
                 if not (np.all(np.isfinite(ep.q[j])) and np.all(np.isfinite(ep.tau[j]))):
@@ -161,7 +189,7 @@ class ChunkSamples:
                 if is_pad.all():
                     continue
                 frames.append(ep.frames[j]); q.append(ep.q[j]); tau.append(ep.tau[j])
-                chunks.append(target); pad.append(is_pad)
+                chunks.append(target); pad.append(is_pad); told.append(index)
         self.chunk = chunk
         s = episodes[0].frames.shape[1] if episodes else 0
         self.frames = np.stack(frames) if frames else np.zeros((0, s, s, 3), np.uint8)
@@ -169,6 +197,7 @@ class ChunkSamples:
         self.tau = np.asarray(tau, np.float32).reshape(-1, N_JOINTS)
         self.chunks = np.asarray(chunks, np.float32).reshape(-1, chunk, N_JOINTS)
         self.pad = np.asarray(pad, bool).reshape(-1, chunk)
+        self.instruction = np.asarray(told, np.int64)
 
     def __len__(self) -> int:
         return len(self.q)

@@ -72,6 +72,7 @@ def run_trial(world, runner, seed: int, trial: int = 0, max_steps: int = MAX_STE
     started = time.monotonic()
     obs = world.reset(seed)
     runner.reset()
+    runner.instruct(world.task.instruction)
     success_step = 0 if world.success() else None
     steps = 0
     while success_step is None and steps < max_steps:

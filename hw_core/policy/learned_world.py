@@ -106,6 +106,7 @@ def run_learned_trial(world: LearnedWorld, runner, seed: int, trial: int = 0, ma
     started = time.monotonic()
     obs = world.reset(seed)
     runner.reset()
+    runner.instruct(world.task.instruction)
     success_step = 0 if world.success() else None
     steps, commands = 0, []
     with torch.inference_mode():

@@ -7,6 +7,8 @@ commands, temporal ensembling over the overlapping chunks (ensemble.py), then th
 limits: a command that is not finite is refused (the previous one is held), each joint is
 clipped to its limits and moves at most `max_step_rad` from the previous command (from q
 before the first). `reset()` forgets the chunks (a new episode, a world that was not running).
+A policy trained on instructions (PolicyConfig.instructions) is told one with `instruct(text)`
+before it steps (the world's task instruction: which kettlebell).
 """
 
 from __future__ import annotations
@@ -38,6 +40,14 @@ class PolicyRunner:
         self.max_step_rad = max_step_rad
         self.previous: np.ndarray | None = None
         self.last_chunk: np.ndarray | None = None
+        self.instruction = ""
+        self._instruction_index: int | None = None
+
+    def instruct(self, instruction: str) -> None:
+        """What the policy is told to do; ValueError naming its instructions if it does not know
+        this one. A policy without instructions ignores it."""
+        self._instruction_index = self.policy.instruction_index(instruction)
+        self.instruction = instruction
 
     @property
     def name(self) -> str:
@@ -55,7 +65,12 @@ class PolicyRunner:
         image = frames_to_input(frame_bgr[None]).to(self.device)
         q_t = torch.as_tensor(np.asarray(q, np.float32)[None], device=self.device)
         tau_t = torch.as_tensor(np.asarray(tau, np.float32)[None], device=self.device)
-        return self.policy.predict(image, q_t, tau_t)[0].cpu().numpy().astype(np.float64)
+        told = None
+        if self.cfg.instructions:
+            if self._instruction_index is None:
+                self.instruct(self.instruction)           # raises: names what it can be told
+            told = torch.tensor([self._instruction_index], device=self.device)
+        return self.policy.predict(image, q_t, tau_t, told)[0].cpu().numpy().astype(np.float64)
 
     def step(self, frame_bgr: np.ndarray, q, tau) -> np.ndarray:
         q = np.asarray(q, float)

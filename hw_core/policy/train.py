@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,8 @@ import torch
 from hw_core.policy.act import ACTPolicy, frames_to_input
 from hw_core.policy.checkpoint import load_policy, read_checkpoint, save_checkpoint
 from hw_core.policy.config import PolicyConfig, TrainConfig
-from hw_core.policy.data import ChunkSamples, PolicyEpisode, load_episodes, trim_idle_start
+from hw_core.policy.data import (ChunkSamples, PolicyDataError, PolicyEpisode, instruction_vocabulary, load_episodes,
+                                 trim_idle_start)
 
 
 class PolicyTrainingError(RuntimeError):
@@ -31,7 +33,8 @@ class PolicyTrainingError(RuntimeError):
 def _batch(samples: ChunkSamples, idx: np.ndarray, device) -> tuple[torch.Tensor, ...]:
     return (frames_to_input(samples.frames[idx]).to(device),
             torch.from_numpy(samples.q[idx]).to(device), torch.from_numpy(samples.tau[idx]).to(device),
-            torch.from_numpy(samples.chunks[idx]).to(device), torch.from_numpy(samples.pad[idx]).to(device))
+            torch.from_numpy(samples.chunks[idx]).to(device), torch.from_numpy(samples.pad[idx]).to(device),
+            torch.from_numpy(samples.instruction[idx]).to(device))
 
 
 def shift_frames(image: torch.Tensor, shift_px: int, gen: torch.Generator) -> torch.Tensor:
@@ -72,8 +75,8 @@ def validation_l1(policy: ACTPolicy, samples: ChunkSamples, batches: int, batch_
         idx = np.arange(b * batch_size, min((b + 1) * batch_size, len(samples)))
         if not len(idx):
             break
-        image, q, tau, chunks, pad = _batch(samples, idx, device)
-        pred, _, _ = policy(image, q, tau)
+        image, q, tau, chunks, pad, told = _batch(samples, idx, device)
+        pred, _, _ = policy(image, q, tau, instruction=told if policy.cfg.instructions else None)
         real = (~pad).unsqueeze(-1).float()
         total += float(((pred - policy.target_n(q, chunks)).abs() * real).sum())
         count += float(real.sum()) * chunks.shape[-1]
@@ -106,16 +109,25 @@ def train_policy(data_dir: Path | str, out_dir: Path | str, cfg: PolicyConfig | 
         train_cfg = saved
     else:
         cfg = cfg or PolicyConfig()
-        policy = ACTPolicy(cfg).to(dev)
     if episodes is None:
         episodes = load_episodes(data_dir, cfg.image_size, label=label, log=log)
+    if blob is None:
+        try:
+            cfg = replace(cfg, instructions=instruction_vocabulary(episodes))
+        except PolicyDataError as exc:
+            raise PolicyTrainingError(str(exc)) from None
+        policy = ACTPolicy(cfg).to(dev)
     before = sum(len(e.actions) for e in episodes)
     episodes = [trim_idle_start(e, train_cfg.idle_start_rad) for e in episodes]
     if sum(len(e.actions) for e in episodes) < before:
         log(f"idle starts left out: {before - sum(len(e.actions) for e in episodes)} of {before} steps "
             f"(before each episode first moves {train_cfg.idle_start_rad:g} rad)")
     train_eps, val_eps = split_episodes(episodes, train_cfg.val_fraction)
-    train_set, val_set = ChunkSamples(train_eps, cfg.chunk), ChunkSamples(val_eps, cfg.chunk)
+    try:
+        train_set = ChunkSamples(train_eps, cfg.chunk, cfg.instructions)
+        val_set = ChunkSamples(val_eps, cfg.chunk, cfg.instructions)
+    except PolicyDataError as exc:
+        raise PolicyTrainingError(str(exc)) from None
     if not len(train_set):
         raise PolicyTrainingError("no training samples (every training episode is shorter than 2 steps)")
     fingerprint = data_fingerprint(episodes)
@@ -126,7 +138,8 @@ def train_policy(data_dir: Path | str, out_dir: Path | str, cfg: PolicyConfig | 
             f"vs {blob['data']['fingerprint']}); the normalisation stays the checkpoint's")
     log(f"policy {cfg.name}{' (image only)' if cfg.image_only else ''}: {policy.parameter_count:,} parameters, "
         f"{len(train_eps)} training episodes ({len(train_set)} samples), {len(val_eps)} validation "
-        f"({len(val_set)}), chunk {cfg.chunk}, on {dev}")
+        f"({len(val_set)}), chunk {cfg.chunk}, on {dev}"
+        + (f"; told {', '.join(map(repr, cfg.instructions))}" if cfg.instructions else ""))
 
     optimiser = torch.optim.AdamW(policy.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
     gen = torch.Generator()
@@ -162,8 +175,9 @@ def train_policy(data_dir: Path | str, out_dir: Path | str, cfg: PolicyConfig | 
     running = {}
     while step < train_cfg.steps:
         idx = torch.randint(len(train_set), (min(train_cfg.batch_size, len(train_set)),), generator=gen).numpy()
-        image, q, tau, chunks, pad = _batch(train_set, idx, dev)
-        loss, parts = policy.loss(shift_frames(image, train_cfg.shift_px, gen), q, tau, chunks, pad)
+        image, q, tau, chunks, pad, told = _batch(train_set, idx, dev)
+        loss, parts = policy.loss(shift_frames(image, train_cfg.shift_px, gen), q, tau, chunks, pad,
+                                  told if cfg.instructions else None)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), train_cfg.grad_clip)
