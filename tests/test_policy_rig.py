@@ -210,6 +210,11 @@ def test_a_policy_task_drives_inside_its_tasks_shipped_model_with_its_shipped_po
     assert cfg.resolve(cfg.policy.checkpoint) == shipped_policy_path(task).resolve()
     policy, blob = load_policy(cfg.resolve(cfg.policy.checkpoint))
     assert blob["step"] > 0 and not policy.cfg.image_only    # the torque-conditioned policy
+    if policy.cfg.instructions:                               # told what the context's scene asks
+        from hw_core.data.scene_start import read_scene_start
+
+        start = read_scene_start(cfg.resolve(cfg.inference.learned.context_episode), task)
+        assert cfg.task.instruction == start.instruction and start.instruction in policy.cfg.instructions
 
 
 @pytest.mark.parametrize("name", policy_task_configs())

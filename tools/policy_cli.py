@@ -97,7 +97,8 @@ def cmd_eval_policy(args) -> int:
                            if result.success else f"fail ({result.steps} steps)")
                 replay = ("" if result.replay_success is None else
                           f"  its commands in physics: {'success' if result.replay_success else 'fail'}")
-                print(f"trial {result.trial + 1}/{args.trials} seed {result.seed}: {outcome}{replay}  "
+                told = f" ({result.instruction})" if result.instruction else ""
+                print(f"trial {result.trial + 1}/{args.trials} seed {result.seed}{told}: {outcome}{replay}  "
                       f"[{result.wall_s:.1f} s]", flush=True)
     except (PolicyEvalError, PolicyFileError, JudgeFileError) as exc:
         return _error(prog, str(exc))

@@ -61,6 +61,7 @@ class TrialResult:
     # Inside the model: whether the rollout ran on to the cap past the judge's first success
     # (--full-rollouts); replay_success is then about the whole rollout, not its start.
     full_rollout: bool | None = None
+    instruction: str = ""            # what the policy was told (a policy trained on instructions)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -86,7 +87,7 @@ def run_trial(world, runner, seed: int, trial: int = 0, max_steps: int = MAX_STE
     return TrialResult(trial=trial, seed=seed, task=world.task.name, world="physics",
                        success=success_step is not None, steps=steps, success_step=success_step,
                        sim_s=steps * 0.1, wall_s=time.monotonic() - started, policy=runner.name,
-                       max_steps=max_steps)
+                       max_steps=max_steps, instruction=runner.instruction)
 
 
 def evaluate_policy(checkpoint, task: str, world: str = "physics", trials: int = 20, seed: int = 0,
@@ -114,6 +115,13 @@ def evaluate_policy(checkpoint, task: str, world: str = "physics", trials: int =
     if threads >= 1:
         torch.set_num_threads(threads)
     runner = PolicyRunner(checkpoint, device=device, max_step_rad=max_step_rad)
+    from hw_core.sim.tasks import make_task
+
+    told = runner.cfg.instructions
+    unknown = [i for i in make_task(task).instructions if told and i not in told]
+    if unknown:
+        raise PolicyEvalError(f"{checkpoint} was trained on {', '.join(map(repr, told))}; {task}'s trials tell "
+                              f"{', '.join(map(repr, unknown))} (a policy of another task?)")
     if world == "learned":
         from hw_core.policy.learned_world import LearnedWorld, run_learned_trial
 

@@ -120,4 +120,5 @@ def run_learned_trial(world: LearnedWorld, runner, seed: int, trial: int = 0, ma
     return TrialResult(trial=trial, seed=seed, task=world.task.name, world="learned",
                        success=success_step is not None, steps=steps, success_step=success_step,
                        sim_s=steps * 0.1, wall_s=time.monotonic() - started, policy=runner.name,
-                       replay_success=replayed, max_steps=max_steps, full_rollout=full)
+                       replay_success=replayed, max_steps=max_steps, full_rollout=full,
+                       instruction=runner.instruction)
