@@ -195,6 +195,7 @@ def test_the_instruction_each_operator_was_told_is_kept_and_is_lerobots_task_str
         write_synthetic_episode(tmp_path / "rec" / f"{i}.mcap", instruction)
         demos.append(read_demonstration(tmp_path / "rec" / f"{i}.mcap"))
     assert [d.instruction for d in demos] == told
+    assert summarize(tmp_path / "rec" / "1.mcap").instruction == told[1]    # demos list shows it
     out = export_demos(demos, tmp_path / fmt, fmt)
     back = read_export(out)
     assert [(d.task, d.instruction) for d in back] == [("synthetic", t) for t in told]

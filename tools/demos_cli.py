@@ -106,11 +106,13 @@ def list_command(args) -> int:
         print(f"no demonstrations under {args.dir} (episodes with /world/prediction)")
         return 0
     width = max(len("episode"), *(len(r.episode_id) for r in rows))
-    print(f"{'episode':<{width}}  {'duration':>9}  {'steps':>6}  {'label':<8}  {'feedback on':>11}")
+    told = any(r.instruction for r in rows)
+    print(f"{'episode':<{width}}  {'duration':>9}  {'steps':>6}  {'label':<8}  {'feedback on':>11}"
+          + ("  instruction" if told else ""))
     for r in rows:
         flag = "" if r.complete else "  (incomplete: hapticworld mcap recover)"
         print(f"{r.episode_id:<{width}}  {r.duration_s:8.1f}s  {r.steps:6d}  {r.label or '-':<8}  "
-              f"{r.feedback_on_fraction:10.0%}{flag}")
+              f"{r.feedback_on_fraction:10.0%}" + (f"  {r.instruction or '-'}" if told else "") + flag)
     labelled = sum(1 for r in rows if r.label)
     print(f"{len(rows)} demonstrations, {sum(r.steps for r in rows)} steps, {labelled} labelled")
     return 0

@@ -117,6 +117,7 @@ class DemoSummary:
     feedback_on_fraction: float
     complete: bool
     events: list[str] = field(default_factory=list)
+    instruction: str = ""
 
 
 # ----------------------------------------------------------------------------- finding episodes
@@ -279,7 +280,7 @@ def summarize(path: Path | str) -> DemoSummary:
         path=str(path), episode_id=_episode_id(ep), task=ep.metadata.get("task", ""),
         duration_s=ep.duration_s, steps=len(predictions), label=label,
         feedback_on_fraction=float(np.mean(felt)) if felt else 0.0, complete=ep.complete,
-        events=[e["kind"] for e in events])
+        events=[e["kind"] for e in events], instruction=ep.metadata.get("instruction", ""))
 
 
 # ----------------------------------------------------------------------------- export
