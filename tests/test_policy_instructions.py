@@ -89,6 +89,7 @@ def test_a_policy_must_be_told_one_of_its_instructions_and_one_without_ignores_t
     assert runner.step(frame, np.zeros(8), np.zeros(8)).shape == (8,)
     plain = PolicyRunner(save_checkpoint(tmp_path / "plain.pt", ACTPolicy(tiny()), step=1))
     plain.instruct("anything at all")
+    assert plain.instruction == ""
     assert plain.step(frame, np.zeros(8), np.zeros(8)).shape == (8,)
 
 

@@ -45,9 +45,9 @@ class PolicyRunner:
 
     def instruct(self, instruction: str) -> None:
         """What the policy is told to do; ValueError naming its instructions if it does not know
-        this one. A policy without instructions ignores it."""
+        this one. A policy without instructions ignores it (and keeps "")."""
         self._instruction_index = self.policy.instruction_index(instruction)
-        self.instruction = instruction
+        self.instruction = instruction if self.cfg.instructions else ""
 
     @property
     def name(self) -> str:
