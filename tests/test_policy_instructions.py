@@ -60,13 +60,15 @@ def test_the_vocabulary_is_what_the_episodes_were_told_when_it_varies():
         tiny(instructions=[UP])
 
 
-def test_trained_on_instructions_the_policy_goes_where_it_is_told(tmp_path):
+@pytest.mark.parametrize("film", [False, True])
+def test_trained_on_instructions_the_policy_goes_where_it_is_told(tmp_path, film):
     episodes = told_episodes()
     tc = TrainConfig(steps=300, batch_size=32, lr=3e-3, checkpoint_every=300, val_fraction=0.25, idle_start_rad=0.0)
-    path = train_policy(None, tmp_path / "run", tiny(kl_weight=1.0), tc, episodes=episodes, log=lambda m: None,
-                        progress=False)
+    path = train_policy(None, tmp_path / "run", tiny(kl_weight=1.0, instruction_film=film), tc, episodes=episodes,
+                        log=lambda m: None, progress=False)
     policy, _ = load_policy(path)
     assert policy.cfg.instructions == sorted([UP, DOWN])      # kept in the checkpoint
+    assert (policy.image.film is not None) == film
     runner = PolicyRunner(path)
     frame, start = np.full((64, 64, 3), 128, np.uint8), np.zeros(8)
     ends = {}
@@ -75,6 +77,21 @@ def test_trained_on_instructions_the_policy_goes_where_it_is_told(tmp_path):
         runner.instruct(told)
         ends[told] = runner.chunk(frame, start, np.zeros(8))[-1, 0]
     assert ends[UP] > 0.2 and ends[DOWN] < -0.2, ends
+
+
+def test_film_starts_as_the_identity_and_then_makes_the_image_tokens_depend_on_the_instruction():
+    torch.manual_seed(0)
+    plain, film = ACTPolicy(tiny(instructions=[DOWN, UP])), ACTPolicy(tiny(instructions=[DOWN, UP], instruction_film=True))
+    film.load_state_dict(plain.state_dict(), strict=False)    # the same weights but FiLM's (zero)
+    image = torch.rand(2, 3, 64, 64) * 2 - 1
+    told = film.instruction_in(torch.tensor([0, 1]))
+    assert torch.allclose(film.image(image, told), plain.image(image))
+    with torch.no_grad():
+        for layer in film.image.film:
+            layer.weight.normal_()
+    same_image = image[:1].expand(2, -1, -1, -1)
+    tokens = film.image(same_image, told)
+    assert not torch.allclose(tokens[0], tokens[1])
 
 
 def test_a_policy_must_be_told_one_of_its_instructions_and_one_without_ignores_them(tmp_path):

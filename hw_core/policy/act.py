@@ -4,7 +4,8 @@
     q (B, 8)        ─ normalise, Linear ─→ 1 token │
     τ (B, 8)        ─ normalise, Linear ─→ 1 token ├─ + positions ─ transformer encoder ─→ memory
     z (B, latent)   ─ Linear ─────────────→ 1 token │   (τ's token is absent when image_only)
-    instruction (B,) ─ Embedding ─────────→ 1 token ┘   (only with cfg.instructions: its index)
+    instruction (B,) ─ Embedding ─────────→ 1 token ┘   (only with cfg.instructions: its index;
+                                                          with instruction_film it also FiLMs the image encoder)
     k learned queries ─ transformer decoder (cross-attends to memory) ─ Linear ─→ (B, k, 8)
 
 The output is the normalised chunk (`target_n`): with action_mode "delta" (the default) each
@@ -98,12 +99,14 @@ class ACTPolicy(nn.Module):
         state = [self.z_in(z), self.q_in(q_n)]
         if self.tau_in is not None:
             state.append(self.tau_in(tau_n))
+        told = None
         if self.instruction_in is not None:
             if instruction is None:
                 raise ValueError(f"this policy is told what to do: give one of its instructions "
                                  f"({', '.join(map(repr, self.cfg.instructions))})")
-            state.append(self.instruction_in(instruction))
-        tokens = torch.cat([torch.stack(state, 1) + self.state_pos, self.image(image)], 1)  # (B, n_state + g², d)
+            told = self.instruction_in(instruction)                                   # (B, d)
+            state.append(told)
+        tokens = torch.cat([torch.stack(state, 1) + self.state_pos, self.image(image, told)], 1)  # (B, n_state + g², d)
         memory = self.encoder(tokens)
         h = self.decoder(self.queries.expand(image.shape[0], -1, -1), memory)               # (B, k, d)
         return self.head(h)

@@ -26,6 +26,10 @@ class PolicyConfig:
     # kettlebell"), one learned token each: set by training when its episodes were told more
     # than one thing (kettlebell: which of three; the frame does not say). Empty: no token.
     instructions: list[str] = field(default_factory=list)
+    # With instructions: the instruction's embedding also scales and shifts every conv block's
+    # channels (FiLM, as RT-1 conditions its image encoder on language), so that what the image
+    # tokens show depends on what the policy was told (which colour to look for).
+    instruction_film: bool = False
     chunk: int = 10                       # k: future commanded positions per prediction (1 s at 10 Hz)
     # What the head predicts: "delta", each of the k commands as its offset from the command in
     # force (q), normalised per chunk step and joint by the training set's offsets (the same
