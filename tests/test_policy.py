@@ -414,6 +414,9 @@ def test_the_cli_trains_with_a_progress_bar_and_resumes(tmp_path):
     out = subprocess.run(base + ["--steps", "5", "--resume", str(tmp_path / "p" / "policy.pt"), "--shift-px", "1"],
                          cwd=REPO, capture_output=True, text=True, timeout=240)
     assert out.returncode == 2 and "--shift-px" in out.stderr
+    out = subprocess.run(base + ["--steps", "5", "--resume", str(tmp_path / "p" / "policy.pt"), "--instruction-film"],
+                         cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert out.returncode == 2 and "--instruction-film" in out.stderr
     out = subprocess.run(base + ["--steps", "5", "--resume", str(tmp_path / "p" / "policy.pt")],
                          cwd=REPO, capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, out.stderr

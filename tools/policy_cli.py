@@ -2,7 +2,7 @@
 
     hapticworld train policy --data DIR --out DIR [--steps N] [--resume CKPT] [--image-only] [--device D]
                              [--config small|tiny] [--batch-size B] [--lr LR] [--label any|success]
-                             [--action-mode delta|absolute] [--shift-px P]
+                             [--action-mode delta|absolute] [--shift-px P] [--instruction-film]
     hapticworld eval policy [--policy CKPT] --world physics|learned --task T [--trials 20] [--seed S] [--json]
                             [--model M.pt] [--judge J.pt]
     hapticworld train judge --task T [--out DIR] [--seed S] [--episodes N] [--steps N] [--resume CKPT]
@@ -36,8 +36,10 @@ def cmd_train_policy(args) -> int:
     from hw_core.policy.data import PolicyDataError
     from hw_core.policy.train import PolicyTrainingError, train_policy
 
-    if args.resume and (args.image_only or args.config or args.action_mode or args.shift_px is not None):
-        return _error(prog, "--image-only, --config, --action-mode and --shift-px come from the checkpoint on --resume")
+    if args.resume and (args.image_only or args.config or args.action_mode or args.shift_px is not None
+                        or args.instruction_film):
+        return _error(prog, "--image-only, --config, --action-mode, --shift-px and --instruction-film come from "
+                            "the checkpoint on --resume")
     if args.shift_px is not None and not 0 <= args.shift_px <= 8:
         return _error(prog, f"--shift-px must be within [0, 8] pixels, not {args.shift_px}")
     train_cfg = TrainConfig()
@@ -51,7 +53,8 @@ def cmd_train_policy(args) -> int:
 
         torch.set_num_threads(max(1, args.threads))
     try:
-        overrides = {"image_only": args.image_only, **({"action_mode": args.action_mode} if args.action_mode else {})}
+        overrides = {"image_only": args.image_only, "instruction_film": args.instruction_film,
+                     **({"action_mode": args.action_mode} if args.action_mode else {})}
         cfg = None if args.resume else get_policy_config(args.config or "small", **overrides)
         out = args.out or Path("runs/policy") / ((cfg.name if cfg else "resumed") + ("_image_only" if args.image_only else ""))
         path = train_policy(args.data, out, cfg, train_cfg, resume=args.resume, device=args.device,
@@ -125,6 +128,8 @@ def build_train_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, metavar="N", help="optimiser steps in all (default 20000)")
     p.add_argument("--resume", type=Path, metavar="CKPT", help="continue from a policy.pt to --steps in all")
     p.add_argument("--image-only", action="store_true", help="the image-only variant: no torque input")
+    p.add_argument("--instruction-film", action="store_true",
+                   help="for episodes told different things: the instruction also FiLMs the image encoder")
     p.add_argument("--device", default="cpu", help="cpu (default), cuda, cuda:N or auto")
     p.add_argument("--config", choices=("small", "tiny"), help="model size (default small)")
     p.add_argument("--action-mode", choices=ACTION_MODES,

@@ -116,6 +116,9 @@ def train_policy(data_dir: Path | str, out_dir: Path | str, cfg: PolicyConfig | 
             cfg = replace(cfg, instructions=instruction_vocabulary(episodes))
         except PolicyDataError as exc:
             raise PolicyTrainingError(str(exc)) from None
+        if cfg.instruction_film and not cfg.instructions:
+            log("note: instruction FiLM asked for, but these episodes were told one thing or nothing: "
+                "the policy has no instruction input")
         policy = ACTPolicy(cfg).to(dev)
     before = sum(len(e.actions) for e in episodes)
     episodes = [trim_idle_start(e, train_cfg.idle_start_rad) for e in episodes]
