@@ -18,6 +18,7 @@ from hw_core.clock import stamp_ns
 from hw_core.data.arm_scene import ArmScene
 from hw_core.data.episode_extras import EpisodeExtras
 from hw_core.data.episode_writer import EpisodeWriteError, EpisodeWriter
+from hw_core.data.scene_start import rig_instruction
 from hw_core.runtime import ProcessRuntime, process_args
 from hw_core.version import software_version
 from schemas import EpisodeEvent
@@ -32,9 +33,13 @@ def episode_metadata(cfg, episode_id: str) -> dict[str, str]:
         model_id = f"replay:{inference.replay.episode}"
     else:
         model_id = inference.predictor
+    try:
+        told = rig_instruction(cfg)
+    except ValueError:
+        told = cfg.task.instruction   # as configured, though its scene asks otherwise (the policy process refuses it)
     return {
         "task": cfg.task.name,
-        "instruction": cfg.task.instruction,
+        "instruction": told,
         "episode": episode_id,
         "config": json.dumps({k: v for k, v in cfg.to_dict().items() if k != "source_path"}),
         "model_id": model_id,

@@ -40,18 +40,19 @@ def main(argv=None) -> int:
     # heartbeat is never late once the supervisor sees this process alive.
     import torch
 
+    from hw_core.data.scene_start import rig_instruction
     from hw_core.policy.runner import PolicyRunner
     from hw_core.robot.model import RobotModel
 
     with ProcessRuntime("policy", cfg) as rt:
+        problem = f"cannot load {p.checkpoint}"
         try:
             torch.set_num_threads(p.threads)
             limits = RobotModel.load(cfg.robot.mount).limits
-            problem = f"cannot load {p.checkpoint}"
             runner = PolicyRunner(cfg.resolve(p.checkpoint), device=p.device, lower=limits.lower,
                                   upper=limits.upper, max_step_rad=p.max_step_rad)
             problem = f"{p.checkpoint} is not told what to do ([task] instruction)"
-            runner.instruct(cfg.task.instruction)       # which kettlebell, for a policy trained on several
+            runner.instruct(rig_instruction(cfg))       # which kettlebell, for a policy trained on several
         except Exception as exc:  # noqa: BLE001 - a missing or broken policy is reported, not a crash loop
             rt.set_health("error", f"policy: {problem}: {exc}")
             rt.heartbeat(force=True)

@@ -58,6 +58,30 @@ def test_the_operator_is_told_the_scenes_target_and_each_episode_logs_it(tmp_pat
         read_scene_start(tmp_path / "wipe_s100_context.mcap", "kettlebell")
 
 
+def test_a_rig_is_told_what_its_scene_asks_unless_configured_and_a_contradiction_is_named(tmp_path):
+    from hw_core.data.episode_reader import read_episode
+    from hw_core.data.scene_start import read_scene_start, rig_instruction
+    from hw_core.policy.demo_collection import ensure_context
+    from processes.logger import episode_metadata
+
+    learned = load_task("kettlebell_learned")
+    shipped = read_scene_start(learned.resolve(learned.inference.learned.context_episode), "kettlebell")
+    assert rig_instruction(load_task("kettlebell_learned")) == shipped.instruction     # none configured
+    assert episode_metadata(load_task("kettlebell_learned"), "ep")["instruction"] == shipped.instruction
+    assert rig_instruction(load_task("wipe_learned")) == "wipe the marks off the whiteboard"
+    other = next(i for i in ("push the green kettlebell", "push the blue kettlebell") if i != shipped.instruction)
+    wrong = load_task("kettlebell_learned", {"task.instruction": other})
+    with pytest.raises(ValueError, match="the scene of .* asks"):
+        rig_instruction(wrong)
+    assert episode_metadata(wrong, "ep")["instruction"] == other     # the logger logs what it was told
+    context = ensure_context("kettlebell", 101, tmp_path)            # sim episodes log their instruction
+    assert read_episode(context).metadata["instruction"] == read_scene_start(context).instruction
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(b"not an mcap")
+    with pytest.raises(ValueError, match="broken.mcap"):
+        read_scene_start(broken, "kettlebell")
+
+
 def test_in_physics_the_rig_steps_the_seeds_own_scene_at_the_models_frame_size(tmp_path):
     context = tmp_path / "ctx.mcap"
     context.write_bytes(b"")

@@ -257,7 +257,8 @@ def import_episode(dataset: v3.Dataset, episode: dict, mapping: Mapping, path: P
                for key in mapping.cameras}
     lerobot_task = (episode.get("tasks") or [""])[0]
     metadata = {
-        "task": task or lerobot_task, "episode": path.stem, "seed": "", "software_version": software_version(),
+        "task": task or episode.get("hapticworld/task") or lerobot_task,
+        "instruction": episode.get("hapticworld/instruction", ""), "episode": path.stem, "seed": "", "software_version": software_version(),
         "started_ns": str(START_NS), "source": "lerobot", "predictor": "", "model_id": "",
         "config": json.dumps({"lerobot": {
             "dataset": str(dataset.root), "episode_index": index, "fps": dataset.fps, "task": lerobot_task,

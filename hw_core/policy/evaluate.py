@@ -120,8 +120,9 @@ def evaluate_policy(checkpoint, task: str, world: str = "physics", trials: int =
     told = runner.cfg.instructions
     unknown = [i for i in make_task(task).instructions if told and i not in told]
     if unknown:
-        raise PolicyEvalError(f"{checkpoint} was trained on {', '.join(map(repr, told))}; {task}'s trials tell "
-                              f"{', '.join(map(repr, unknown))} (a policy of another task?)")
+        raise PolicyEvalError(f"{checkpoint} was trained only on {', '.join(map(repr, told))}; {task}'s trials "
+                              f"also tell {', '.join(map(repr, unknown))} (a policy of another task, or trained "
+                              f"on demonstrations that never asked for those?)")
     if world == "learned":
         from hw_core.policy.learned_world import LearnedWorld, run_learned_trial
 

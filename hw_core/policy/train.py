@@ -111,6 +111,9 @@ def train_policy(data_dir: Path | str, out_dir: Path | str, cfg: PolicyConfig | 
         cfg = cfg or PolicyConfig()
     if episodes is None:
         episodes = load_episodes(data_dir, cfg.image_size, label=label, log=log)
+    if blob is not None and not cfg.instructions and len({e.instruction for e in episodes if e.instruction}) > 1:
+        log("note: these episodes were told different things, but the checkpoint has no instruction input; "
+            "it goes on without one (train afresh for a policy that is told)")
     if blob is None:
         try:
             cfg = replace(cfg, instructions=instruction_vocabulary(episodes))

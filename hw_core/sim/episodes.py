@@ -118,7 +118,7 @@ def sim_settings(world: SimWorld, obs: StepResult, steps: int, jpeg_quality: int
 
 def episode_metadata(world: SimWorld, seed: int, episode: str, start_ns: int, settings: dict, **extra) -> dict:
     """The "hapticworld" metadata record of a simulated episode (extra: more string fields)."""
-    return {"task": world.task.name, "episode": episode, "seed": str(seed),
+    return {"task": world.task.name, "instruction": world.task.instruction, "episode": episode, "seed": str(seed),
             "software_version": software_version(), "started_ns": str(start_ns), "source": "sim",
             "predictor": "", "model_id": "", "config": json.dumps({"sim": settings}),
             **{k: str(v) for k, v in extra.items()}}
