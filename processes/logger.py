@@ -25,7 +25,9 @@ from schemas import EpisodeEvent
 from schemas.logform import log_records
 
 
-def episode_metadata(cfg, episode_id: str) -> dict[str, str]:
+def episode_metadata(cfg, episode_id: str, told: str | None = None) -> dict[str, str]:
+    """The episode's metadata; `told`: the rig's instruction, if already read (it reads the
+    context episode: once per logger, not once per episode)."""
     inference = cfg.inference
     if "inference" not in cfg.rig.processes:
         model_id = "none"  # phase 1: a recording of the world itself
@@ -33,10 +35,8 @@ def episode_metadata(cfg, episode_id: str) -> dict[str, str]:
         model_id = f"replay:{inference.replay.episode}"
     else:
         model_id = inference.predictor
-    try:
-        told = rig_instruction(cfg)
-    except ValueError:
-        told = cfg.task.instruction   # as configured, though its scene asks otherwise (the policy process refuses it)
+    if told is None:
+        told = logged_instruction(cfg)
     return {
         "task": cfg.task.name,
         "instruction": told,
@@ -49,12 +49,20 @@ def episode_metadata(cfg, episode_id: str) -> dict[str, str]:
     }
 
 
+def logged_instruction(cfg) -> str:
+    try:
+        return rig_instruction(cfg)
+    except ValueError:
+        return cfg.task.instruction   # as configured, though its scene asks otherwise (the policy process refuses it)
+
+
 def main(argv=None) -> int:
     cfg, args = process_args("logger", argv)
     out_dir = cfg.resolve(cfg.logger.episodes_dir) if cfg.logger.episodes_dir else args.run_dir
     with ProcessRuntime("logger", cfg) as rt:
         inbox = rt.transport.raw_subscriber("**")
         scene = ArmScene(cfg.robot.mount)
+        told = logged_instruction(cfg)          # what every episode of this rig is told
         writer: EpisodeWriter | None = None
         extras: EpisodeExtras | None = None  # the open episode's
         count = 0
@@ -66,7 +74,7 @@ def main(argv=None) -> int:
             path = out_dir / f"{episode_id}.mcap"
             try:
                 out_dir.mkdir(parents=True, exist_ok=True)
-                w = EpisodeWriter(path, episode_metadata(cfg, episode_id),
+                w = EpisodeWriter(path, episode_metadata(cfg, episode_id, told),
                                   flush_interval_s=cfg.logger.flush_interval_s)
             except EpisodeWriteError as exc:
                 rt.set_health("error", f"cannot write episodes: {exc.short}")

@@ -32,7 +32,7 @@ A sample is step j with its target chunk action[j+1 … j+k]; entries past the e
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -141,8 +141,7 @@ def trim_idle_start(ep: PolicyEpisode, leave_rad: float) -> PolicyEpisode:
     start = max(0, int(np.argmax(away)) - IDLE_KEPT)
     if start == 0:
         return ep
-    return PolicyEpisode(ep.name, ep.kind, ep.frames[start:], ep.q[start:], ep.tau[start:], ep.actions[start:],
-                         ep.label, ep.instruction)
+    return replace(ep, frames=ep.frames[start:], q=ep.q[start:], tau=ep.tau[start:], actions=ep.actions[start:])
 
 
 def instruction_vocabulary(episodes: list[PolicyEpisode]) -> list[str]:
