@@ -111,3 +111,46 @@ def test_without_objects_the_arm_starts_where_the_same_seed_starts_it_among_them
         held = {free.model.body(i).name for i in range(free.model.nbody)}
         if task == "wipe":
             assert "eraser" in held   # the held tool stays
+
+
+@pytest.mark.parametrize("task", ["wipe", "box_pivot", "kettlebell", "microwave"])
+def test_rearranged_the_arm_starts_as_the_seed_starts_it_and_the_objects_lie_elsewhere(task):
+    with SimWorld(task, render=False) as full, SimWorld(task, render=False, rearranged=True) as moved:
+        for seed in (5, 6):
+            a, b = full.reset(seed), moved.reset(seed)
+            assert np.array_equal(moved.q_cmd, full.q_cmd) and np.abs(a.q - b.q).max() <= 1e-9
+            assert a.object_state["names"] == b.object_state["names"]
+            here = np.array(a.object_state["poses"]).reshape(-1, 7)[:, :3]
+            there = np.array(b.object_state["poses"]).reshape(-1, 7)[:, :3]
+            moved_m = np.linalg.norm(here - there, axis=1)
+            # what the play aims at is elsewhere: the board and its marks, the box (its fixture
+            # stays), every kettlebell (each on another's spot), the cabinet and its door
+            assert (moved_m[1:] if task == "kettlebell" else moved_m[:1]).min() >= 0.035
+            assert moved_m.min() >= (0.035 if task != "box_pivot" else 0.0)
+            assert np.all(np.abs(there[:, 2] - here[:, 2]) <= 0.01)   # still on the table, at rest
+            assert not b.object_state["contact"]
+        if task == "kettlebell":   # the same spots, each taken by another mass
+            spots = lambda s: sorted(map(tuple, np.round(np.array(s.object_state["poses"]).reshape(-1, 7)[:, :2], 6)))  # noqa: E731
+            assert spots(a) == spots(b)
+        assert moved.reset(5).object_state["poses"] == moved.reset(5).object_state["poses"]  # from the seed
+
+
+def test_a_rearranged_replay_meets_another_scene_and_says_so(episode, tmp_path):
+    summary = replay_episode(episode, tmp_path / episode.name, without_objects=False, rearranged=True)
+    original = read_recorded(episode)
+    meta = read_episode(summary.path).metadata
+    assert meta["replay"] == "rearranged" and meta["replay_of"] == read_episode(episode).metadata["episode"]
+    replay = read_episode(summary.path)
+    moved = np.array([body["tau"] for _, body in replay.messages("/follower/state")])
+    first = int(np.argmax(original.contact))
+    # before the push the arm moves as in the original; the push made for one kettlebell
+    # meets another (or none), and the torque it costs changes
+    assert np.abs(moved[:first] - original.torques[:first]).max() <= FREE_AGREES_NM
+    assert np.abs(moved[first:, :7] - original.torques[first:, :7]).max() > 0.5
+    # a replay is never replayed again (its scene is not the one its seed makes), and a scene
+    # is one or the other
+    with pytest.raises(ReplayError, match="replay the original episode"):
+        replay_episode(summary.path, tmp_path / "again" / episode.name, without_objects=False)
+    with pytest.raises(ReplayError, match="not both"):
+        replay_episode(episode, tmp_path / "both.mcap", without_objects=True, rearranged=True)
+    assert main(["sim", "replay", str(episode), "--without-objects", "--rearranged", "--out", str(tmp_path / "x")]) == 2

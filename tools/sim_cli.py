@@ -6,11 +6,13 @@ generates N episodes of scripted task-free play (~20 s each at 10 Hz, faster tha
 as MCAP files in the format of a real phase-1 recording: DIR/<task>_s<S>_e<index>.mcap.
 The same task, seed and index give the same episode. A progress bar goes to stderr.
 
-    hapticworld sim replay EPISODE.mcap... --out DIR [--without-objects]
+    hapticworld sim replay EPISODE.mcap... --out DIR [--without-objects | --rearranged]
 
 replays each simulated episode's recorded commands in its own scene from its seed (with
---without-objects: the scene without the task's objects, the free-motion torque) and writes
-DIR/<episode file name>, on the original's clock (hw_core/sim/replay.py).
+--without-objects: the scene without the task's objects, the free-motion torque; with
+--rearranged: among the objects moved after the reset, so that the same commands meet
+another scene) and writes DIR/<episode file name>, on the original's clock
+(hw_core/sim/replay.py).
 
     hapticworld sim context --task wipe --seed 0 --out FILE.mcap [--duration 2]
 
@@ -147,7 +149,12 @@ def replay_command(args) -> int:
         if target.resolve() == source.resolve():
             print(f"hapticworld sim replay: error: --out {out} is the episode's own folder", file=sys.stderr)
             return USAGE_ERROR
-    mode = "free motion (objects left out)" if args.without_objects else "with the objects"
+    if args.without_objects and args.rearranged:
+        print("hapticworld sim replay: error: --without-objects and --rearranged exclude each other "
+              "(choose one scene)", file=sys.stderr)
+        return USAGE_ERROR
+    mode = ("free motion (objects left out)" if args.without_objects else
+            "among the objects rearranged" if args.rearranged else "with the objects")
     bar = ProgressBar(len(sources))
     bar.show(0)
     worlds = {}
@@ -156,9 +163,9 @@ def replay_command(args) -> int:
             recorded = read_recorded(source)
             key = (recorded.task, json.dumps(recorded.settings, sort_keys=True))
             if key not in worlds:
-                worlds[key] = world_for(recorded, args.without_objects)
+                worlds[key] = world_for(recorded, args.without_objects, args.rearranged)
             summary = replay_episode(source, out / source.name, without_objects=args.without_objects,
-                                     world=worlds[key])
+                                     rearranged=args.rearranged, world=worlds[key])
             bar.show(i + 1, f"({source.name}: {summary.steps} steps, {mode}, torque vs the original: "
                             f"RMS {summary.torque_difference_rms_nm:.3g} N·m, max {summary.torque_difference_max_nm:.3g} N·m)")
     except (ReplayError, ValueError) as exc:
@@ -195,6 +202,9 @@ def register(subparsers) -> None:
     replay.add_argument("--without-objects", action="store_true",
                         help="leave the task's objects out: the free-motion replay (contact torque = "
                              "measured − its torque)")
+    replay.add_argument("--rearranged", action="store_true",
+                        help="move the task's objects after the reset (the board or box aside, the kettlebells "
+                             "swapped round, the microwave back past the fingers): the same commands in another scene")
     replay.set_defaults(func=replay_command)
     context = sub.add_parser("context", help="a context episode for the learned predictor: the arm held where "
                                              "the seed starts it (the physics predictor's start pose)",

@@ -20,6 +20,11 @@ the table stay): the free-motion world of a replay (replay.py). Its `reset(seed)
 the task's randomisation, in a copy of the full scene the arm never sees, so that the arm
 starts exactly where the same seed starts it among the objects; its object state is empty
 and never in contact.
+
+`rearranged=True` keeps the objects but moves them after the seed's reset (`Task.rearrange`,
+from a draw of its own, so the arm's start is the seed's): the board or the box moved aside,
+the kettlebells swapped round, the microwave moved back past the fingers' reach. Replayed
+there, commands made for the original scene meet another one (replay.py).
 """
 
 from __future__ import annotations
@@ -62,14 +67,18 @@ class SimWorld:
     def __init__(self, task: str | Task = "wipe", image_sizes=(128, 64), *,
                  gravity_feedforward: bool = True, command_interp: str = "ramp",
                  joint_friction: bool = True, mount: Mount | str | None = None,
-                 render: bool = True, without_objects: bool = False):
+                 render: bool = True, without_objects: bool = False, rearranged: bool = False):
         """task: a task name or Task; image_sizes: the square frames each step returns [px];
         mount: the arm's mount (the table and camera are laid out for the default body mount);
-        without_objects: leave the task's objects out (see the module docstring)."""
+        without_objects: leave the task's objects out; rearranged: move them after each reset
+        (see the module docstring)."""
         if command_interp not in ("ramp", "hold"):
             raise ValueError(f"command_interp must be 'ramp' or 'hold', got {command_interp!r}")
         self.task = make_task(task) if isinstance(task, str) else task
         self.without_objects = bool(without_objects)
+        self.rearranged = bool(rearranged)
+        if self.without_objects and self.rearranged:
+            raise ValueError("a scene is either without its objects or rearranged, not both")
         self.model = load_model(self.task, mount, joint_friction, with_objects=not self.without_objects)
         self.data = mujoco.MjData(self.model)
         if self.without_objects:  # the task lives in a full scene of its own (its randomisation)
@@ -118,6 +127,8 @@ class SimWorld:
         if self.without_objects:  # the same draws as among the objects, the arm never sees them
             mujoco.mj_resetData(self._task_model, self._task_data)
         self.task.reset(self._task_model, self._task_data, rng)
+        if self.rearranged:  # its own draw: the arm's start below stays the seed's
+            self.task.rearrange(m, d, np.random.default_rng(np.random.SeedSequence([self.seed, 7919, 1])))
         tool = self.task.tool
         jitter = np.array([rng.uniform(-j, j) for j in HOME_JITTER_M])
         q0 = self._solve_tool(self.home_q, np.add(tool.home_tip, jitter), iterations=100)

@@ -1,6 +1,7 @@
-"""Replay a simulated episode's commands: in its own scene, or with the task's objects left out.
+"""Replay a simulated episode's commands: in its own scene, without the task's objects, or
+with them rearranged.
 
-    hapticworld sim replay EPISODE.mcap... --out DIR [--without-objects]
+    hapticworld sim replay EPISODE.mcap... --out DIR [--without-objects | --rearranged]
 
 The replay rebuilds the episode's world from its metadata (task, seed, the simulation settings
 of "config" → "sim"), starts it from the same seed — so the arm starts in the same state, and
@@ -16,8 +17,14 @@ replay is step k of the original.
   objects (the arm keeps its held tool, e.g. the wipe's eraser). Its torque is what the arm
   would need for the same commands touching nothing: measured minus free-motion torque is the
   **contact torque**, the part of the torque that only the scene explains.
+- `--rearranged` replays the commands among the same objects moved after the seed's reset
+  (`Task.rearrange`: the board or the box out of the way, the kettlebells swapped round, the
+  microwave moved back past the fingers' reach). Play always meets the objects it aims at, so
+  in play the same commands never meet another scene; these replays are that counterfactual,
+  with frames that show where the objects are: training data for a model whose torque must
+  come from what it sees (the probes of `hapticworld eval probe` ask exactly that).
 
-The replay's metadata says what it is: `replay` ("free_motion" or "with_objects"),
+The replay's metadata says what it is: `replay` ("free_motion", "rearranged" or "with_objects"),
 `replay_of` (the original episode's name) and `replay_source` (its file). Only simulated
 episodes (metadata `source` = "sim", with a `seed`) can be replayed: a real recording has no
 seed to rebuild its world from.
@@ -42,6 +49,7 @@ from hw_core.sim.tasks import TASK_NAMES
 
 FREE_MOTION = "free_motion"
 WITH_OBJECTS = "with_objects"
+REARRANGED = "rearranged"
 
 
 class ReplayError(RuntimeError):
@@ -61,6 +69,8 @@ class RecordedEpisode:
     commands: np.ndarray        # (n, 8) rad, one per world step
     torques: np.ndarray         # (n, 8) N·m, /follower/state tau at each step
     contact: np.ndarray         # (n,) bool, /sim/object_state contact at each step (False if absent)
+    replay: str = ""            # what replay it is ("" for an original; see FREE_MOTION and the others)
+    replay_source: str = ""     # the file it replays
 
 
 def read_recorded(path: Path | str) -> RecordedEpisode:
@@ -94,15 +104,17 @@ def read_recorded(path: Path | str) -> RecordedEpisode:
         settings = {}
     return RecordedEpisode(path=path, name=meta.get("episode") or path.stem, task=meta["task"],
                            seed=int(meta["seed"]), start_ns=int(meta.get("started_ns") or episode.start_ns),
-                           settings=settings, commands=commands, torques=torques, contact=contact)
+                           settings=settings, commands=commands, torques=torques, contact=contact,
+                           replay=str(meta.get("replay") or ""), replay_source=str(meta.get("replay_source") or ""))
 
 
-def world_for(recorded: RecordedEpisode, without_objects: bool) -> SimWorld:
+def world_for(recorded: RecordedEpisode, without_objects: bool, rearranged: bool = False) -> SimWorld:
     """A SimWorld with the episode's task and simulation settings."""
     s = recorded.settings
     return SimWorld(recorded.task, image_sizes=tuple(s.get("image_sizes", (128, 64))),
                     gravity_feedforward=bool(s.get("gravity_feedforward", True)),
-                    command_interp=str(s.get("command_interp", "ramp")), without_objects=without_objects)
+                    command_interp=str(s.get("command_interp", "ramp")), without_objects=without_objects,
+                    rearranged=rearranged)
 
 
 @dataclass
@@ -140,20 +152,26 @@ def replay_commands(world: SimWorld, seed: int, commands: np.ndarray, path: Path
 
 
 def replay_episode(episode_path: Path | str, out_path: Path | str, *, without_objects: bool = True,
-                   world: SimWorld | None = None) -> ReplaySummary:
+                   rearranged: bool = False, world: SimWorld | None = None) -> ReplaySummary:
     """Replay one episode (see the module docstring) into `out_path` (a new file). `world`: a
     SimWorld of the episode's task and mode to reuse (one is built otherwise)."""
+    if without_objects and rearranged:
+        raise ReplayError("a replay is either without the objects or rearranged, not both")
     began = time.perf_counter()
     recorded = read_recorded(episode_path)
+    if recorded.replay:  # its scene is not the one its seed makes
+        raise ReplayError(f"{recorded.path}: a replay ({recorded.replay}) of another episode; replay the "
+                          f"original episode ({recorded.replay_source}) instead")
     out_path = Path(out_path)
     if out_path.exists():
         raise ReplayError(f"{out_path} exists (episodes are never overwritten; choose another --out)")
     own = world is None
-    world = world or world_for(recorded, without_objects)
-    if world.task.name != recorded.task or world.without_objects != without_objects:
-        raise ReplayError(f"the world given is a {world.task.name} scene (without_objects={world.without_objects}), "
-                          f"the episode is {recorded.task}")
-    mode = FREE_MOTION if without_objects else WITH_OBJECTS
+    world = world or world_for(recorded, without_objects, rearranged)
+    if (world.task.name != recorded.task or world.without_objects != without_objects
+            or world.rearranged != rearranged):
+        raise ReplayError(f"the world given is a {world.task.name} scene (without_objects={world.without_objects}, "
+                          f"rearranged={world.rearranged}), the episode is {recorded.task}")
+    mode = FREE_MOTION if without_objects else REARRANGED if rearranged else WITH_OBJECTS
     try:
         out_path.parent.mkdir(parents=True, exist_ok=True)
         written = replay_commands(
@@ -173,5 +191,5 @@ def replay_episode(episode_path: Path | str, out_path: Path | str, *, without_ob
                          wall_s=time.perf_counter() - began)
 
 
-__all__ = ["FREE_MOTION", "WITH_OBJECTS", "RecordedEpisode", "ReplayError", "ReplaySummary", "read_recorded",
+__all__ = ["FREE_MOTION", "REARRANGED", "WITH_OBJECTS", "RecordedEpisode", "ReplayError", "ReplaySummary", "read_recorded",
            "replay_commands", "replay_episode", "world_for", "STEP_NS"]

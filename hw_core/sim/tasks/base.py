@@ -72,6 +72,11 @@ class Task:
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
         """Randomise the objects for a new episode (data is fresh from mj_resetData)."""
 
+    def rearrange(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
+        """Move the objects after `reset` so that motions made for where they lay meet something
+        else: the same commands in another scene (`sim replay --rearranged`, replay.py)."""
+        raise NotImplementedError(f"task {self.name!r} has no rearranged scene")
+
     def after_settle(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         """Called once the objects have settled after a reset (record start positions here)."""
 

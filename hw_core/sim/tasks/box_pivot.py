@@ -37,6 +37,7 @@ AT_REST_M_S = 0.05
 PIVOT_X = (0.36, 0.40)             # m, where the pivot edge lies (the box is nearer the robot)
 PIVOT_Y = (-0.30, -0.12)
 YAW = (-0.25, 0.25)                # rad
+AWAY_X, AWAY_Y = (0.56, 0.62), (-0.56, -0.46)   # m, the box moved out of the way (rearrange)
 
 
 @dataclass
@@ -93,6 +94,13 @@ class BoxPivotTask(Task):
         set_free_pose(model, data, "box", box_centre, yaw_quat(self.yaw))
         data.mocap_pos[self._fixture_mocap] = self.pivot + u * (LIP_HALF_M[0] + gap) + [0, 0, LIP_HALF_M[2]]
         data.mocap_quat[self._fixture_mocap] = yaw_quat(self.yaw)
+        mujoco.mj_kinematics(model, data)
+
+    def rearrange(self, model, data, rng):
+        """The box moved out of the way to the table's far corner (the fixture stays): the
+        pushes made for it meet nothing, or the fixture's lip."""
+        away = [rng.uniform(*AWAY_X), rng.uniform(*AWAY_Y), TABLE_TOP_Z + BOX_HALF_M[2]]
+        set_free_pose(model, data, "box", away, yaw_quat(rng.uniform(*YAW)))
         mujoco.mj_kinematics(model, data)
 
     def tilt_deg(self, data) -> float:

@@ -93,6 +93,17 @@ class KettlebellTask(Task):
         mujoco.mj_kinematics(model, data)
         self.after_settle(model, data)
 
+    def rearrange(self, model, data, rng):
+        """Every kettlebell moved to another's spot (a cyclic shift, either way): each push made
+        for one kettlebell meets another mass."""
+        shift = int(rng.integers(1, len(MASSES_KG)))
+        poses = [(data.xpos[b].copy(), data.xquat[b].copy()) for b in self._bodies]
+        for i in range(len(MASSES_KG)):
+            pos, quat = poses[(i + shift) % len(MASSES_KG)]
+            set_free_pose(model, data, body_name(i), [pos[0], pos[1], TABLE_TOP_Z], quat)
+        mujoco.mj_kinematics(model, data)
+        self.after_settle(model, data)
+
     def after_settle(self, model, data):
         self.start_xy = np.array([data.xpos[b][:2] for b in self._bodies])
 

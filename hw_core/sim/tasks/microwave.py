@@ -51,6 +51,7 @@ SUCCESS_DEG = 45.0
 HINGE_X = (0.39, 0.43)                     # m, where the hinge line stands (randomised inside these)
 HINGE_Y = (-0.12, -0.06)
 YAW = (-0.15, 0.15)                        # rad
+BACK_M = (0.04, 0.06)                      # m, the cabinet moved back so the handle is missed (rearrange)
 
 
 def door_rotation(yaw: float, angle: float) -> np.ndarray:
@@ -143,6 +144,12 @@ class MicrowaveTask(Task):
         self.yaw = float(rng.uniform(*YAW))
         self.hinge = np.array([rng.uniform(*HINGE_X), rng.uniform(*HINGE_Y), TABLE_TOP_Z])
         self.place(model, data, self.hinge, self.yaw)
+
+    def rearrange(self, model, data, rng):
+        """The cabinet moved straight back (along its own depth): the fingers close short of the
+        handle and the pulls made for it pull nothing."""
+        back = rng.uniform(*BACK_M) * np.array([np.cos(self.yaw), np.sin(self.yaw), 0.0])
+        self.place(model, data, self.hinge + back, self.yaw)
 
     def place(self, model, data, hinge, yaw: float, door_angle_rad: float = 0.0) -> None:
         """Put the cabinet's hinge at `hinge` (world) turned by `yaw`, the door at an angle, at

@@ -32,6 +32,7 @@ ERASE_FORCE_N = 4.0
 BOARD_HALF_M = (0.10, 0.14, 0.006)
 BOARD_X = (0.28, 0.31)              # m, board centre (randomised inside these)
 BOARD_Y = (-0.23, -0.17)
+ASIDE_X, ASIDE_Y = (0.57, 0.61), (-0.30, -0.10)  # m, the board moved aside, to the far edge (rearrange)
 MARK_HALF_M = (0.018, 0.004, 0.0006)
 MARK_REGION_HALF_M = (0.05, 0.08)   # marks are scattered in a region this big ...
 MARK_REGION_SLACK_M = (0.02, 0.03)  # ... whose centre wanders this far from the board centre
@@ -134,6 +135,13 @@ class WipeTask(Task):
             model.geom_rgba[g] = [float(v) for v in MARK_COLOURS[int(rng.integers(3))].split()]
         self.erased[:] = False
         self.pad_force_n = 0.0
+        mujoco.mj_kinematics(model, data)
+
+    def rearrange(self, model, data, rng):
+        """The board moved aside, to the table's far edge (in view, past the strokes' reach): the
+        strokes made for it go through the air."""
+        aside = [rng.uniform(*ASIDE_X), rng.uniform(*ASIDE_Y), TABLE_TOP_Z + BOARD_HALF_M[2]]
+        data.mocap_pos[self._board_mocap] = aside
         mujoco.mj_kinematics(model, data)
 
     def on_control_tick(self, model, data):
