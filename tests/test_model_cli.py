@@ -49,6 +49,8 @@ def test_train_both_stages_resume_and_eval(workspace, capsys):
     checkpoint = read_checkpoint(out / "dynamics.pt")
     assert checkpoint["step"] == 6 and "optimizer" in checkpoint and checkpoint["normalisation"]
     assert "optimizer" not in read_checkpoint(out / "model.pt")  # the inference file stays small
+    # every checkpoint's model is kept, for scoring checkpoints afterwards
+    assert read_checkpoint(out / "model_4.pt")["step"] == 4 and read_checkpoint(out / "model_6.pt")["step"] == 6
 
     # Fine-tuning: a new run from the model file's weights and normalisation, step count from 0.
     tuned = root / "tuned"

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -388,7 +389,10 @@ def save_checkpoint(model: WorldModel, stage: str, optimizer, scheduler, step: i
                             optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
                             history=history, train_config=dataclasses.asdict(train_cfg))
     if stage == "dynamics":
+        # the newest, and every checkpoint's kept beside it: a model's probes can change from one
+        # checkpoint to the next (models/tiny4/README.md), so each can be scored afterwards
         save_world_model(model, out_dir / "model.pt", stage="world_model")
+        shutil.copyfile(out_dir / "model.pt", out_dir / f"model_{step}.pt")
     try:
         plot_learning_curves(history, out_dir / f"{stage}_curves.png", f"{model.cfg.name}: {stage}")
     except Exception as exc:  # a plotting problem must never cost a checkpoint
