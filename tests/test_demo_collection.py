@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hw_core.config import load_task
+from hw_core.sim.tasks.kettlebell import KettlebellTask
 from hw_core.policy.demo_collection import (
     COLLECT_CONFIGS, ArmSettled, Attempt, CollectError, EpisodeWatch, episode_name, episode_seeds, first_success,
     held_out_seeds, read_attempts, rig_overrides, set_arguments, summarize, summary_table,
@@ -71,7 +72,7 @@ def test_a_rig_is_told_what_its_scene_asks_unless_configured_and_a_contradiction
     assert rig_instruction(load_task("wipe_learned")) == "wipe the marks off the whiteboard"
     other = next(i for i in ("push the green kettlebell", "push the blue kettlebell") if i != shipped.instruction)
     wrong = load_task("kettlebell_learned", {"task.instruction": other})
-    with pytest.raises(ValueError, match="the scene of .* asks"):
+    with pytest.raises(ValueError, match="context_episode .* asks"):
         rig_instruction(wrong)
     assert episode_metadata(wrong, "ep")["instruction"] == other     # the logger logs what it was told
     context = ensure_context("kettlebell", 101, tmp_path)            # sim episodes log their instruction
@@ -196,3 +197,23 @@ def test_collect_refuses_a_judge_of_another_task_and_held_out_seeds(tmp_path, ca
                  "--seed", "949", "--out", str(tmp_path / "out"), "--judge", str(judge)]) == 2
     assert "development or test seeds" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_physics_rig_is_told_what_its_seeded_scene_asks_and_a_contradiction_is_named(tmp_path):
+    """The physics predictor's world is its seeded scene: the instruction is that scene's
+    target, and one configured against it, or a hand scene of another seed, is refused."""
+    from hw_core.data.scene_start import rig_instruction, seeded_instruction
+    from hw_core.policy.demo_collection import ensure_context
+
+    asked = {seed: seeded_instruction("kettlebell", seed) for seed in range(6)}
+    assert set(asked.values()) <= set(KettlebellTask().instructions) and len(set(asked.values())) > 1
+    a = next(s for s in asked if asked[s] != asked[0])
+    physics = {"inference.predictor": "physics", "inference.physics.task": "kettlebell", "inference.physics.seed": a}
+    assert rig_instruction(load_task("kettlebell_physics", physics)) == asked[a]
+    with pytest.raises(ValueError, match="physics predictor's scene .* asks"):
+        rig_instruction(load_task("kettlebell_physics", physics | {"task.instruction": asked[0]}))
+    # the hand's scene of seed 0 beside a physics world of seed a: two scenes, two targets
+    context = ensure_context("kettlebell", 0, tmp_path)
+    with pytest.raises(ValueError, match="start both from the same scene"):
+        rig_instruction(load_task("kettlebell_physics", physics | {"leader.hand.scene_episode": str(context)}))
+    assert seeded_instruction("wipe", 3) == "wipe the marks off the whiteboard"

@@ -56,21 +56,60 @@ def read_scene_start(path: Path | str, task: str | None = None) -> SceneStart:
                       values=values, target=target, instruction=instructions[target])
 
 
-def rig_instruction(cfg) -> str:
-    """What a rig's operator or policy is told: `[task] instruction`, else the instruction of
-    the scene its world starts from (the learned model's context episode, or the hand's scene
-    episode, when that is a simulated one), else "". ValueError naming both when the two
-    disagree: a rig told to push the red kettlebell in a scene whose target is the green one."""
-    told = cfg.task.instruction
-    for path in (cfg.inference.learned.context_episode, cfg.leader.hand.scene_episode):
+def seeded_instruction(task: str, seed: int) -> str:
+    """The instruction of the simulated scene `task` reset from `seed` (the physics predictor's
+    or the sim follower's world): a scene is built only where the task has several."""
+    from hw_core.sim.tasks import make_task
+
+    instructions = make_task(task).instructions
+    if len(instructions) == 1:
+        return instructions[0]
+    from hw_core.sim.follower import SimWorld
+
+    with SimWorld(task, render=False) as world:
+        world.reset(seed)
+        return world.task.instruction
+
+
+def scene_instructions(cfg) -> list[tuple[str, str]]:
+    """(where, instruction) of every simulated scene a rig's world starts from: the learned
+    model's context episode and the hand's scene episode (when simulated ones), the physics
+    predictor's seeded scene, the sim follower's."""
+    found = []
+    if cfg.inference.predictor == "learned":
+        sources = [("[inference.learned] context_episode", cfg.inference.learned.context_episode)]
+    else:
+        sources = []
+    sources.append(("[leader.hand] scene_episode", cfg.leader.hand.scene_episode))
+    for where, path in sources:
         if not path or not cfg.resolve(path).is_file():
             continue
         try:
-            scene = read_scene_start(cfg.resolve(path))
+            found.append((f"{where} {path}", read_scene_start(cfg.resolve(path)).instruction))
         except ValueError:
             continue                                # not a simulated scene (a recorded play episode)
-        if told and told != scene.instruction:
-            raise ValueError(f"[task] instruction is {told!r}, but the scene of {path} asks "
-                             f"{scene.instruction!r} (its target): set the one the scene asks, or leave it unset")
-        return scene.instruction
-    return told
+    if cfg.inference.predictor == "physics":
+        physics = cfg.inference.physics
+        found.append((f"the physics predictor's scene ({physics.task}, seed {physics.seed})",
+                      seeded_instruction(physics.task, physics.seed)))
+    if "sim_follower" in cfg.rig.processes:
+        found.append((f"the sim follower's scene ({cfg.sim.task}, seed {cfg.sim.seed})",
+                      seeded_instruction(cfg.sim.task, cfg.sim.seed)))
+    return found
+
+
+def rig_instruction(cfg) -> str:
+    """What a rig's operator or policy is told: `[task] instruction`, else the instruction of
+    the scene its world starts from (scene_instructions), else "". ValueError naming both when
+    they disagree: a rig told to push the red kettlebell in a scene whose target is the green
+    one, or two scenes of one rig with different targets."""
+    told = cfg.task.instruction
+    scenes = scene_instructions(cfg)
+    for where, asked in scenes:
+        if told and told != asked:
+            raise ValueError(f"[task] instruction is {told!r}, but {where} asks {asked!r} (its target): "
+                             f"set the one the scene asks, or leave it unset")
+        if asked != scenes[0][1]:
+            raise ValueError(f"{scenes[0][0]} asks {scenes[0][1]!r} but {where} asks {asked!r}: "
+                             f"start both from the same scene")
+    return told or (scenes[0][1] if scenes else "")
