@@ -52,7 +52,7 @@ def episode_metadata(cfg, episode_id: str, told: str | None = None) -> dict[str,
 def logged_instruction(cfg) -> str:
     try:
         return rig_instruction(cfg)
-    except ValueError:
+    except Exception:  # noqa: BLE001 — metadata: nothing about it may stop a recording
         return cfg.task.instruction   # as configured, though its scene asks otherwise (the policy process refuses it)
 
 

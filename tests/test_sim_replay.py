@@ -11,7 +11,8 @@ from hw_core.model.config import DataConfig
 from hw_core.model.dataset import load_episode
 from hw_core.sim.episodes import generate_episode
 from hw_core.sim.follower import SimWorld
-from hw_core.sim.replay import ReplayError, read_recorded, replay_episode
+from hw_core.sim.replay import FREE_MOTION, REARRANGED, WITH_OBJECTS, ReplayError, read_recorded, replay_episode
+from hw_core.sim.scene import TABLE_X, TABLE_Y
 from tools.cli import main
 
 pytestmark = pytest.mark.timeout(240)
@@ -39,12 +40,12 @@ def episode(tmp_path_factory):
 @pytest.fixture(scope="module")
 def free_replay(episode, tmp_path_factory):
     out = tmp_path_factory.mktemp("free") / episode.name
-    summary = replay_episode(episode, out, without_objects=True)
+    summary = replay_episode(episode, out, FREE_MOTION)
     return summary
 
 
 def test_a_replay_with_the_objects_reproduces_the_recorded_torques(episode, tmp_path):
-    summary = replay_episode(episode, tmp_path / episode.name, without_objects=False)
+    summary = replay_episode(episode, tmp_path / episode.name, WITH_OBJECTS)
     original, replay = read_recorded(episode), read_recorded(summary.path)
     assert original.contact[FIRST_CONTACT:].any()  # the episode is one with contact
     assert np.array_equal(replay.commands, original.commands)
@@ -125,9 +126,12 @@ def test_rearranged_the_arm_starts_as_the_seed_starts_it_and_the_objects_lie_els
             moved_m = np.linalg.norm(here - there, axis=1)
             # what the play aims at is elsewhere: the board and its marks, the box (its fixture
             # stays), every kettlebell (each on another's spot), the cabinet and its door
-            assert (moved_m[1:] if task == "kettlebell" else moved_m[:1]).min() >= 0.035
-            assert moved_m.min() >= (0.035 if task != "box_pivot" else 0.0)
-            assert np.all(np.abs(there[:, 2] - here[:, 2]) <= 0.01)   # still on the table, at rest
+            aimed_at = moved_m[:1] if task == "box_pivot" else moved_m
+            assert aimed_at.min() >= 0.035
+            assert np.all(np.abs(there[:, 2] - here[:, 2]) <= 0.01)   # at the same height, at rest
+            if task in ("box_pivot", "kettlebell"):                  # loose objects stay on the table
+                assert np.all((TABLE_X[0] + 0.05 <= there[:, 0]) & (there[:, 0] <= TABLE_X[1] - 0.05))
+                assert np.all((TABLE_Y[0] + 0.05 <= there[:, 1]) & (there[:, 1] <= TABLE_Y[1] - 0.05))
             assert not b.object_state["contact"]
         if task == "kettlebell":   # the same spots, each taken by another mass
             spots = lambda s: sorted(map(tuple, np.round(np.array(s.object_state["poses"]).reshape(-1, 7)[:, :2], 6)))  # noqa: E731
@@ -136,7 +140,7 @@ def test_rearranged_the_arm_starts_as_the_seed_starts_it_and_the_objects_lie_els
 
 
 def test_a_rearranged_replay_meets_another_scene_and_says_so(episode, tmp_path):
-    summary = replay_episode(episode, tmp_path / episode.name, without_objects=False, rearranged=True)
+    summary = replay_episode(episode, tmp_path / episode.name, REARRANGED)
     original = read_recorded(episode)
     meta = read_episode(summary.path).metadata
     assert meta["replay"] == "rearranged" and meta["replay_of"] == read_episode(episode).metadata["episode"]
@@ -147,10 +151,28 @@ def test_a_rearranged_replay_meets_another_scene_and_says_so(episode, tmp_path):
     # meets another (or none), and the torque it costs changes
     assert np.abs(moved[:first] - original.torques[:first]).max() <= FREE_AGREES_NM
     assert np.abs(moved[first:, :7] - original.torques[first:, :7]).max() > 0.5
-    # a replay is never replayed again (its scene is not the one its seed makes), and a scene
-    # is one or the other
-    with pytest.raises(ReplayError, match="replay the original episode"):
-        replay_episode(summary.path, tmp_path / "again" / episode.name, without_objects=False)
-    with pytest.raises(ReplayError, match="not both"):
-        replay_episode(episode, tmp_path / "both.mcap", without_objects=True, rearranged=True)
+    # a replay keeps the original's seed and commands: replayed with the objects it is the
+    # original again, and says it replays the original
+    again = replay_episode(summary.path, tmp_path / "again" / episode.name, WITH_OBJECTS)
+    assert again.torque_difference_max_nm > 0.5                              # against the rearranged one
+    assert np.abs(read_recorded(again.path).torques - original.torques).max() <= FAITHFUL_NM
+    assert read_episode(again.path).metadata["replay_of"] == read_episode(episode).metadata["episode"]
+    assert read_episode(again.path).metadata["replay_source"] == episode.name
+    with pytest.raises(ReplayError, match="replay mode"):
+        replay_episode(episode, tmp_path / "x.mcap", "sideways")
     assert main(["sim", "replay", str(episode), "--without-objects", "--rearranged", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_a_probe_episode_is_not_replayed_and_a_folder_is_checked_before_any_is_written(episode, tmp_path):
+    from hw_core.data.episode_writer import EpisodeWriter
+
+    probe = tmp_path / "in" / "probe.mcap"
+    probe.parent.mkdir()
+    with EpisodeWriter(probe, {"task": "kettlebell", "source": "sim", "seed": "0", "probe": "kettlebell/masses",
+                               "probe_variant": "mass_2.3kg"}):
+        pass
+    with pytest.raises(ReplayError, match="a probe episode"):
+        read_recorded(probe)
+    out = tmp_path / "out"
+    assert main(["sim", "replay", str(episode), str(probe), "--out", str(out)]) == 2
+    assert not (out / episode.name).exists()      # nothing written: the probe was found first

@@ -133,7 +133,8 @@ def context_command(args) -> int:
 
 
 def replay_command(args) -> int:
-    from hw_core.sim.replay import ReplayError, read_recorded, replay_episode, world_for
+    from hw_core.sim.replay import (FREE_MOTION, REARRANGED, WITH_OBJECTS, ReplayError, check_replayable,
+                                    read_recorded, replay_episode, world_for)
 
     out = Path(args.out)
     sources = [Path(p) for p in args.episodes]
@@ -149,12 +150,18 @@ def replay_command(args) -> int:
         if target.resolve() == source.resolve():
             print(f"hapticworld sim replay: error: --out {out} is the episode's own folder", file=sys.stderr)
             return USAGE_ERROR
+        try:
+            check_replayable(source)    # before any is written: a folder is replayed whole or not at all
+        except ReplayError as exc:
+            print(f"hapticworld sim replay: error: {exc}", file=sys.stderr)
+            return USAGE_ERROR
     if args.without_objects and args.rearranged:
         print("hapticworld sim replay: error: --without-objects and --rearranged exclude each other "
               "(choose one scene)", file=sys.stderr)
         return USAGE_ERROR
-    mode = ("free motion (objects left out)" if args.without_objects else
-            "among the objects rearranged" if args.rearranged else "with the objects")
+    mode = FREE_MOTION if args.without_objects else REARRANGED if args.rearranged else WITH_OBJECTS
+    said = {FREE_MOTION: "free motion (objects left out)", REARRANGED: "among the objects rearranged",
+            WITH_OBJECTS: "with the objects"}[mode]
     bar = ProgressBar(len(sources))
     bar.show(0)
     worlds = {}
@@ -163,10 +170,9 @@ def replay_command(args) -> int:
             recorded = read_recorded(source)
             key = (recorded.task, json.dumps(recorded.settings, sort_keys=True))
             if key not in worlds:
-                worlds[key] = world_for(recorded, args.without_objects, args.rearranged)
-            summary = replay_episode(source, out / source.name, without_objects=args.without_objects,
-                                     rearranged=args.rearranged, world=worlds[key])
-            bar.show(i + 1, f"({source.name}: {summary.steps} steps, {mode}, torque vs the original: "
+                worlds[key] = world_for(recorded, mode)
+            summary = replay_episode(source, out / source.name, mode, world=worlds[key])
+            bar.show(i + 1, f"({source.name}: {summary.steps} steps, {said}, torque vs the original: "
                             f"RMS {summary.torque_difference_rms_nm:.3g} N·m, max {summary.torque_difference_max_nm:.3g} N·m)")
     except (ReplayError, ValueError) as exc:
         print(f"hapticworld sim replay: error: {exc}", file=sys.stderr)
@@ -174,7 +180,7 @@ def replay_command(args) -> int:
     finally:
         for world in worlds.values():
             world.close()
-    print(f"replayed {len(sources)} episode(s) {mode} into {out}")
+    print(f"replayed {len(sources)} episode(s) {said} into {out}")
     return 0
 
 

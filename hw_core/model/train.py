@@ -392,7 +392,9 @@ def save_checkpoint(model: WorldModel, stage: str, optimizer, scheduler, step: i
         # the newest, and every checkpoint's kept beside it: a model's probes can change from one
         # checkpoint to the next (models/tiny4/README.md), so each can be scored afterwards
         save_world_model(model, out_dir / "model.pt", stage="world_model")
-        shutil.copyfile(out_dir / "model.pt", out_dir / f"model_{step}.pt")
+        kept = out_dir / f"model_{step}.pt"
+        shutil.copyfile(out_dir / "model.pt", kept.with_suffix(".part"))
+        os.replace(kept.with_suffix(".part"), kept)   # never half a file, even if the run dies here
     try:
         plot_learning_curves(history, out_dir / f"{stage}_curves.png", f"{model.cfg.name}: {stage}")
     except Exception as exc:  # a plotting problem must never cost a checkpoint

@@ -25,9 +25,11 @@ replay is step k of the original.
   come from what it sees (the probes of `hapticworld eval probe` ask exactly that).
 
 The replay's metadata says what it is: `replay` ("free_motion", "rearranged" or "with_objects"),
-`replay_of` (the original episode's name) and `replay_source` (its file). Only simulated
-episodes (metadata `source` = "sim", with a `seed`) can be replayed: a real recording has no
-seed to rebuild its world from.
+`replay_of` (the original episode's name) and `replay_source` (its file). A replay keeps the
+original's seed and commands, so replaying a replay is replaying its original, and says so
+(`replay_of` and `replay_source` name the original). Only simulated episodes (metadata `source`
+= "sim", with a `seed`) can be replayed: a real recording has no seed to rebuild its world
+from, and a probe's episode (`eval probe`) has a scene its seed does not make.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ from hw_core.sim.tasks import TASK_NAMES
 FREE_MOTION = "free_motion"
 WITH_OBJECTS = "with_objects"
 REARRANGED = "rearranged"
+MODES = (WITH_OBJECTS, FREE_MOTION, REARRANGED)
 
 
 class ReplayError(RuntimeError):
@@ -69,8 +72,29 @@ class RecordedEpisode:
     commands: np.ndarray        # (n, 8) rad, one per world step
     torques: np.ndarray         # (n, 8) N·m, /follower/state tau at each step
     contact: np.ndarray         # (n,) bool, /sim/object_state contact at each step (False if absent)
-    replay: str = ""            # what replay it is ("" for an original; see FREE_MOTION and the others)
-    replay_source: str = ""     # the file it replays
+    replay: str = ""            # what replay it is ("" for an original; one of MODES)
+    original: str = ""          # the original episode's name (its own for an original)
+    original_file: str = ""     # the original episode's file name
+
+
+def check_replayable(path: Path | str, meta: dict | None = None) -> dict:
+    """The metadata of an episode that can be replayed (a simulated one, not a probe's);
+    ReplayError naming the file and why otherwise. Reads only the metadata (`meta` if given)."""
+    path = Path(path)
+    if meta is None:
+        try:
+            meta = read_episode(path).metadata
+        except EpisodeReadError as exc:
+            raise ReplayError(str(exc)) from None
+    if meta.get("probe"):
+        raise ReplayError(f"{path}: a probe episode ({meta['probe']}, variant {meta.get('probe_variant')}); its "
+                          f"scene is arranged by the probe, not made by its seed (`hapticworld eval probe` "
+                          f"makes its own)")
+    if meta.get("source") != "sim" or not meta.get("seed") or not meta.get("task"):
+        raise ReplayError(f"{path}: not a simulated episode (its metadata has source "
+                          f"{meta.get('source')!r}, task {meta.get('task')!r}, seed {meta.get('seed')!r}); "
+                          f"only `hapticworld sim play` episodes can be replayed")
+    return meta
 
 
 def read_recorded(path: Path | str) -> RecordedEpisode:
@@ -79,11 +103,7 @@ def read_recorded(path: Path | str) -> RecordedEpisode:
     path = Path(path)
     try:
         episode = read_episode(path)
-        meta = episode.metadata
-        if meta.get("source") != "sim" or not meta.get("seed") or not meta.get("task"):
-            raise ReplayError(f"{path}: not a simulated episode (its metadata has source "
-                              f"{meta.get('source')!r}, task {meta.get('task')!r}, seed {meta.get('seed')!r}); "
-                              f"only `hapticworld sim play` episodes can be replayed")
+        meta = check_replayable(path, episode.metadata)
         topics = episode.topics()
         for topic in (COMMAND_TOPIC, STATE_TOPIC):
             if topic not in topics:
@@ -105,23 +125,32 @@ def read_recorded(path: Path | str) -> RecordedEpisode:
     return RecordedEpisode(path=path, name=meta.get("episode") or path.stem, task=meta["task"],
                            seed=int(meta["seed"]), start_ns=int(meta.get("started_ns") or episode.start_ns),
                            settings=settings, commands=commands, torques=torques, contact=contact,
-                           replay=str(meta.get("replay") or ""), replay_source=str(meta.get("replay_source") or ""))
+                           replay=str(meta.get("replay") or ""),
+                           original=str(meta.get("replay_of") or meta.get("episode") or path.stem),
+                           original_file=str(meta.get("replay_source") or path.name))
 
 
-def world_for(recorded: RecordedEpisode, without_objects: bool, rearranged: bool = False) -> SimWorld:
-    """A SimWorld with the episode's task and simulation settings."""
+def world_for(recorded: RecordedEpisode, mode: str) -> SimWorld:
+    """A SimWorld with the episode's task and simulation settings, for a replay of `mode`."""
+    if mode not in MODES:
+        raise ReplayError(f"replay mode {mode!r}: one of {', '.join(MODES)}")
     s = recorded.settings
     return SimWorld(recorded.task, image_sizes=tuple(s.get("image_sizes", (128, 64))),
                     gravity_feedforward=bool(s.get("gravity_feedforward", True)),
-                    command_interp=str(s.get("command_interp", "ramp")), without_objects=without_objects,
-                    rearranged=rearranged)
+                    command_interp=str(s.get("command_interp", "ramp")), without_objects=mode == FREE_MOTION,
+                    rearranged=mode == REARRANGED)
+
+
+def world_mode(world: SimWorld) -> str:
+    """The replay mode a SimWorld's scene is."""
+    return FREE_MOTION if world.without_objects else REARRANGED if world.rearranged else WITH_OBJECTS
 
 
 @dataclass
 class ReplaySummary:
     path: Path                  # the replay written
     source: Path                # the episode replayed
-    mode: str                   # FREE_MOTION or WITH_OBJECTS
+    mode: str                   # one of MODES
     steps: int
     torque_difference_rms_nm: float    # replay − original, over every step and joint
     torque_difference_max_nm: float
@@ -151,34 +180,30 @@ def replay_commands(world: SimWorld, seed: int, commands: np.ndarray, path: Path
     return record_steps(world, obs, lambda k: commands[k], path, metadata, steps, start_ns, jpeg_quality)
 
 
-def replay_episode(episode_path: Path | str, out_path: Path | str, *, without_objects: bool = True,
-                   rearranged: bool = False, world: SimWorld | None = None) -> ReplaySummary:
-    """Replay one episode (see the module docstring) into `out_path` (a new file). `world`: a
-    SimWorld of the episode's task and mode to reuse (one is built otherwise)."""
-    if without_objects and rearranged:
-        raise ReplayError("a replay is either without the objects or rearranged, not both")
+def replay_episode(episode_path: Path | str, out_path: Path | str, mode: str = FREE_MOTION, *,
+                   world: SimWorld | None = None) -> ReplaySummary:
+    """Replay one episode (see the module docstring) in the scene of `mode` (one of MODES) into
+    `out_path` (a new file). `world`: a SimWorld of the episode's task and mode to reuse (one is
+    built otherwise)."""
+    if mode not in MODES:
+        raise ReplayError(f"replay mode {mode!r}: one of {', '.join(MODES)}")
     began = time.perf_counter()
     recorded = read_recorded(episode_path)
-    if recorded.replay:  # its scene is not the one its seed makes
-        raise ReplayError(f"{recorded.path}: a replay ({recorded.replay}) of another episode; replay the "
-                          f"original episode ({recorded.replay_source}) instead")
     out_path = Path(out_path)
     if out_path.exists():
         raise ReplayError(f"{out_path} exists (episodes are never overwritten; choose another --out)")
     own = world is None
-    world = world or world_for(recorded, without_objects, rearranged)
-    if (world.task.name != recorded.task or world.without_objects != without_objects
-            or world.rearranged != rearranged):
-        raise ReplayError(f"the world given is a {world.task.name} scene (without_objects={world.without_objects}, "
-                          f"rearranged={world.rearranged}), the episode is {recorded.task}")
-    mode = FREE_MOTION if without_objects else REARRANGED if rearranged else WITH_OBJECTS
+    world = world or world_for(recorded, mode)
+    if world.task.name != recorded.task or world_mode(world) != mode:
+        raise ReplayError(f"the world given is a {world.task.name} scene ({world_mode(world)}), the replay a "
+                          f"{recorded.task} one ({mode})")
     try:
         out_path.parent.mkdir(parents=True, exist_ok=True)
         written = replay_commands(
             world, recorded.seed, recorded.commands, out_path,
-            {"replay": mode, "replay_of": recorded.name, "replay_source": recorded.path.name},
+            {"replay": mode, "replay_of": recorded.original, "replay_source": recorded.original_file},
             start_ns=recorded.start_ns, jpeg_quality=int(recorded.settings.get("jpeg_quality", JPEG_QUALITY)),
-            episode=f"{recorded.name}_{mode}")
+            episode=f"{recorded.original}_{mode}")
     finally:
         if own:
             world.close()
@@ -191,5 +216,5 @@ def replay_episode(episode_path: Path | str, out_path: Path | str, *, without_ob
                          wall_s=time.perf_counter() - began)
 
 
-__all__ = ["FREE_MOTION", "REARRANGED", "WITH_OBJECTS", "RecordedEpisode", "ReplayError", "ReplaySummary", "read_recorded",
-           "replay_commands", "replay_episode", "world_for", "STEP_NS"]
+__all__ = ["FREE_MOTION", "MODES", "REARRANGED", "WITH_OBJECTS", "RecordedEpisode", "ReplayError", "ReplaySummary", "read_recorded",
+           "replay_commands", "replay_episode", "world_for", "world_mode", "STEP_NS"]

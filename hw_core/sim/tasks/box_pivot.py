@@ -98,7 +98,8 @@ class BoxPivotTask(Task):
 
     def rearrange(self, model, data, rng):
         """The box moved out of the way to the table's far corner (the fixture stays): the
-        pushes made for it meet nothing, or the fixture's lip."""
+        pushes made for it meet nothing, or the fixture's lip. `pivot`, `yaw` and `targets()`
+        stay the fixture's (what the play aimed at); a replay reads none of them."""
         away = [rng.uniform(*AWAY_X), rng.uniform(*AWAY_Y), TABLE_TOP_Z + BOX_HALF_M[2]]
         set_free_pose(model, data, "box", away, yaw_quat(rng.uniform(*YAW)))
         mujoco.mj_kinematics(model, data)

@@ -147,7 +147,8 @@ class MicrowaveTask(Task):
 
     def rearrange(self, model, data, rng):
         """The cabinet moved straight back (along its own depth): the fingers close short of the
-        handle and the pulls made for it pull nothing."""
+        handle and the pulls made for it pull nothing. Its back then stands past the table's far
+        edge by up to ~8 cm (it is fixed in place, and that edge is at the top of the frame)."""
         back = rng.uniform(*BACK_M) * np.array([np.cos(self.yaw), np.sin(self.yaw), 0.0])
         self.place(model, data, self.hinge + back, self.yaw)
 
