@@ -176,3 +176,11 @@ def test_a_probe_episode_is_not_replayed_and_a_folder_is_checked_before_any_is_w
     out = tmp_path / "out"
     assert main(["sim", "replay", str(episode), str(probe), "--out", str(out)]) == 2
     assert not (out / episode.name).exists()      # nothing written: the probe was found first
+    # the same file name from two folders would collide in --out: refused before any is written
+    import shutil
+
+    twin = tmp_path / "twin" / episode.name
+    twin.parent.mkdir()
+    shutil.copy(episode, twin)
+    assert main(["sim", "replay", str(episode), str(twin), "--out", str(out)]) == 2
+    assert not (out / episode.name).exists()

@@ -137,7 +137,17 @@ def replay_command(args) -> int:
                                     read_recorded, replay_episode, world_for)
 
     out = Path(args.out)
+    if args.without_objects and args.rearranged:
+        print("hapticworld sim replay: error: --without-objects and --rearranged exclude each other "
+              "(choose one scene)", file=sys.stderr)
+        return USAGE_ERROR
     sources = [Path(p) for p in args.episodes]
+    names = [s.name for s in sources]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        print(f"hapticworld sim replay: error: {', '.join(twice[:3])} given from more than one folder: a replay "
+              f"keeps its episode's file name, so replay each folder into its own --out", file=sys.stderr)
+        return USAGE_ERROR
     for source in sources:
         if not source.is_file():
             print(f"hapticworld sim replay: error: {source}: no such episode file", file=sys.stderr)
@@ -151,14 +161,10 @@ def replay_command(args) -> int:
             print(f"hapticworld sim replay: error: --out {out} is the episode's own folder", file=sys.stderr)
             return USAGE_ERROR
         try:
-            check_replayable(source)    # before any is written: a folder is replayed whole or not at all
+            check_replayable(source)    # before any is written: a probe or non-sim episode stops none half-way
         except ReplayError as exc:
             print(f"hapticworld sim replay: error: {exc}", file=sys.stderr)
             return USAGE_ERROR
-    if args.without_objects and args.rearranged:
-        print("hapticworld sim replay: error: --without-objects and --rearranged exclude each other "
-              "(choose one scene)", file=sys.stderr)
-        return USAGE_ERROR
     mode = FREE_MOTION if args.without_objects else REARRANGED if args.rearranged else WITH_OBJECTS
     said = {FREE_MOTION: "free motion (objects left out)", REARRANGED: "among the objects rearranged",
             WITH_OBJECTS: "with the objects"}[mode]
@@ -172,7 +178,7 @@ def replay_command(args) -> int:
             if key not in worlds:
                 worlds[key] = world_for(recorded, mode)
             summary = replay_episode(source, out / source.name, mode, world=worlds[key])
-            bar.show(i + 1, f"({source.name}: {summary.steps} steps, {said}, torque vs the original: "
+            bar.show(i + 1, f"({source.name}: {summary.steps} steps, {said}, torque vs the episode replayed: "
                             f"RMS {summary.torque_difference_rms_nm:.3g} N·m, max {summary.torque_difference_max_nm:.3g} N·m)")
     except (ReplayError, ValueError) as exc:
         print(f"hapticworld sim replay: error: {exc}", file=sys.stderr)

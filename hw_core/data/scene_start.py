@@ -90,10 +90,10 @@ def scene_instructions(cfg) -> list[tuple[str, str]]:
             continue                                # not a simulated scene (a recorded play episode)
     if cfg.inference.predictor == "physics":
         physics = cfg.inference.physics
-        found.append((f"the physics predictor's scene ({physics.task}, seed {physics.seed})",
+        found.append((f"the physics predictor's scene ([inference.physics] task {physics.task!r}, seed {physics.seed})",
                       seeded_instruction(physics.task, physics.seed)))
     if "sim_follower" in cfg.rig.processes:
-        found.append((f"the sim follower's scene ({cfg.sim.task}, seed {cfg.sim.seed})",
+        found.append((f"the sim follower's scene ([sim] task {cfg.sim.task!r}, seed {cfg.sim.seed})",
                       seeded_instruction(cfg.sim.task, cfg.sim.seed)))
     return found
 
@@ -111,5 +111,6 @@ def rig_instruction(cfg) -> str:
                              f"set the one the scene asks, or leave it unset")
         if asked != scenes[0][1]:
             raise ValueError(f"{scenes[0][0]} asks {scenes[0][1]!r} but {where} asks {asked!r}: "
-                             f"start both from the same scene")
+                             f"start both from the same scene (the same task and seed, or an episode "
+                             f"of that seed: `hapticworld sim context`)")
     return told or (scenes[0][1] if scenes else "")
