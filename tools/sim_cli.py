@@ -177,7 +177,7 @@ def replay_command(args) -> int:
             key = (recorded.task, json.dumps(recorded.settings, sort_keys=True))
             if key not in worlds:
                 worlds[key] = world_for(recorded, mode)
-            summary = replay_episode(source, out / source.name, mode, world=worlds[key])
+            summary = replay_episode(recorded, out / source.name, mode, world=worlds[key])
             bar.show(i + 1, f"({source.name}: {summary.steps} steps, {said}, torque vs the episode replayed: "
                             f"RMS {summary.torque_difference_rms_nm:.3g} N·m, max {summary.torque_difference_max_nm:.3g} N·m)")
     except (ReplayError, ValueError) as exc:

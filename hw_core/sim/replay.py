@@ -180,15 +180,15 @@ def replay_commands(world: SimWorld, seed: int, commands: np.ndarray, path: Path
     return record_steps(world, obs, lambda k: commands[k], path, metadata, steps, start_ns, jpeg_quality)
 
 
-def replay_episode(episode_path: Path | str, out_path: Path | str, mode: str = FREE_MOTION, *,
+def replay_episode(episode: Path | str | RecordedEpisode, out_path: Path | str, mode: str = FREE_MOTION, *,
                    world: SimWorld | None = None) -> ReplaySummary:
-    """Replay one episode (see the module docstring) in the scene of `mode` (one of MODES) into
-    `out_path` (a new file). `world`: a SimWorld of the episode's task and mode to reuse (one is
-    built otherwise)."""
+    """Replay one episode (a file, or one read_recorded has read already) in the scene of `mode`
+    (one of MODES) into `out_path` (a new file). `world`: a SimWorld of the episode's task and
+    mode to reuse (one is built otherwise)."""
     if mode not in MODES:
         raise ReplayError(f"replay mode {mode!r}: one of {', '.join(MODES)}")
     began = time.perf_counter()
-    recorded = read_recorded(episode_path)
+    recorded = episode if isinstance(episode, RecordedEpisode) else read_recorded(episode)
     out_path = Path(out_path)
     if out_path.exists():
         raise ReplayError(f"{out_path} exists (episodes are never overwritten; choose another --out)")
