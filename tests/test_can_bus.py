@@ -45,12 +45,14 @@ def all_disabled(emu: ArmEmulator) -> bool:
         return not any(m.enabled for m in emu.motors)
 
 
-def run_until(condition, mb: MotorBus, commands=HOLD, max_cycles=500, max_s=20.0):
-    """Send `commands` until condition() holds (bounded in cycles and time)."""
+def run_until(condition, mb: MotorBus, commands=HOLD, max_s=20.0):
+    """Send `commands` until condition() holds, for at most max_s seconds.
+
+    Bounded in time, not in cycles: the emulated arm moves with the clock, so on a fast
+    machine a few hundred cycles can pass before the joints have had time to settle.
+    """
     deadline = time.monotonic() + max_s
-    for _ in range(max_cycles):
-        if condition() or time.monotonic() > deadline:
-            return
+    while not condition() and time.monotonic() < deadline:
         mb.send_mit(commands)
 
 
