@@ -203,7 +203,10 @@ def test_command_timeout_drops_motors_out_with_0xD(emulated):
         mb.enable()  # writes TIMEOUT = 0.02 s / 50 µs = 400 first
         with emu.lock:
             assert [m.registers[Register.TIMEOUT] for m in emu.motors] == [400] * 8
-        mb.send_mit(HOLD)
+        try:
+            mb.send_mit(HOLD)
+        except MotorFault:  # the host stalled over 20 ms since the enable: the same hang, come early
+            pass
         # the host stops sending (as if it hung); wait until the motors have dropped out
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:

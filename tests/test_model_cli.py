@@ -457,3 +457,29 @@ def test_train_head_fits_the_head_on_the_models_own_rollouts(workspace, capsys):
         assert run(["train", "head", "--init", str(whole_window), "--data", str(data), "--out", str(root / "x"),
                     "--cache-dir", str(cache), "--episodes", "2"]) == 2
         assert "keep the context features" in capsys.readouterr().err
+
+
+def test_a_weight_average_is_what_model_pt_holds_and_a_resumed_run_goes_on_averaging(workspace, trained_model,
+                                                                                         capsys):
+    from hw_core.model.world_model import read_checkpoint
+
+    root, data, _ = workspace
+    out, cache = root / "averaged", root / "cache"
+    common = ["--data", str(data), "--out", str(out), "--cache-dir", str(cache), "--lr", "1e-2"]
+    assert run(["train", "dynamics", *common, "--init", str(trained_model), "--steps", "3", "--ema-decay", "0.9"]) == 0
+    trained, used = read_checkpoint(out / "dynamics.pt"), read_checkpoint(out / "model.pt")
+    average = trained["weight_average"]
+    assert average["updates"] == 3 and trained["config"]["train_dynamics"]["ema_decay"] == 0.9
+    names = set(average["average"])
+    assert names and all(n.startswith("dynamics.") for n in names)          # the trained part only
+    assert all(torch.equal(used["state_dict"][n], t) for n, t in average["average"].items())
+    assert not all(torch.equal(trained["state_dict"][n], t) for n, t in average["average"].items())
+    start = read_checkpoint(trained_model)["state_dict"]   # and it has moved from where it started
+    assert not all(torch.equal(start[n], t) for n, t in average["average"].items())
+    assert run(["train", "dynamics", *common, "--resume", str(out / "dynamics.pt"), "--steps", "5"]) == 0
+    resumed = read_checkpoint(out / "dynamics.pt")
+    assert resumed["weight_average"]["updates"] == 5 and resumed["config"]["train_dynamics"]["ema_decay"] == 0.9
+    capsys.readouterr()
+    assert run(["train", "autoencoder", "--data", str(data), "--out", str(root / "ae_avg"), "--cache-dir", str(cache),
+                "--config", str(workspace[2]), "--steps", "1", "--ema-decay", "0.9"]) == 2
+    assert "--ema-decay" in capsys.readouterr().err

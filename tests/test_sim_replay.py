@@ -116,7 +116,8 @@ def test_without_objects_the_arm_starts_where_the_same_seed_starts_it_among_them
 
 @pytest.mark.parametrize("task", ["wipe", "box_pivot", "kettlebell", "microwave"])
 def test_rearranged_the_arm_starts_as_the_seed_starts_it_and_the_objects_lie_elsewhere(task):
-    with SimWorld(task, render=False) as full, SimWorld(task, render=False, rearranged=True) as moved:
+    """Version 1 (models/tiny4r's data): everything the play aims at moved out of its way."""
+    with SimWorld(task, render=False) as full, SimWorld(task, render=False, rearranged=True, rearrange_version=1) as moved:
         for seed in (5, 6):
             a, b = full.reset(seed), moved.reset(seed)
             assert np.array_equal(moved.q_cmd, full.q_cmd) and np.abs(a.q - b.q).max() <= 1e-9
@@ -137,6 +138,76 @@ def test_rearranged_the_arm_starts_as_the_seed_starts_it_and_the_objects_lie_els
             spots = lambda s: sorted(map(tuple, np.round(np.array(s.object_state["poses"]).reshape(-1, 7)[:, :2], 6)))  # noqa: E731
             assert spots(a) == spots(b)
         assert moved.reset(5).object_state["poses"] == moved.reset(5).object_state["poses"]  # from the seed
+
+
+def test_rearranged_version_2_puts_boxes_beside_the_path_and_holds_doors_open_where_the_closed_door_stood():
+    from hw_core.sim.tasks.box_pivot import BESIDE_M
+    from hw_core.sim.tasks.microwave import AJAR_DEG, handle_position
+
+    seeds = range(8)
+    with SimWorld("box_pivot", render=False) as full, SimWorld("box_pivot", render=False, rearranged=True) as moved:
+        beside = 0
+        for seed in seeds:
+            full.reset(seed)
+            u, yaw, here = full.task.push_direction, full.task.yaw, full.data.xpos[full.task._box].copy()
+            fixture = full.data.mocap_pos.copy()
+            moved.reset(seed)
+            there = moved.data.xpos[moved.task._box]
+            assert np.array_equal(moved.data.mocap_pos, fixture)                     # the fixture stays
+            shift = there - here
+            if abs(shift @ u) < 1e-6:                                                # slid sideways
+                beside += 1
+                assert BESIDE_M[0] - 1e-6 <= abs(shift[:2] @ [-u[1], u[0]]) <= BESIDE_M[1] + 1e-6
+                assert abs(moved.task.tilt_deg(moved.data)) < 1.0 and moved.task.yaw == yaw
+            else:                                                                     # the far corner
+                assert there[0] > 0.55
+            assert TABLE_Y[0] + 0.05 <= there[1] <= TABLE_Y[1] - 0.05
+        assert 0 < beside < len(seeds)
+    with SimWorld("microwave", render=False) as full, SimWorld("microwave", render=False, rearranged=True) as moved:
+        ajar = 0
+        for seed in seeds:
+            full.reset(seed)
+            hinge, yaw = full.task.hinge.copy(), full.task.yaw
+            moved.reset(seed)
+            task = moved.task
+            if task.latch_rad is None:                                               # moved back
+                assert np.linalg.norm(task.hinge - hinge) >= 0.035
+                continue
+            ajar += 1
+            angle = task.door_angle_rad(moved.data)
+            assert AJAR_DEG[0] <= np.degrees(angle) <= AJAR_DEG[1] and np.array_equal(task.hinge, hinge)
+            assert task.yaw == pytest.approx(yaw + angle)
+            assert np.allclose(handle_position(task.hinge, task.yaw, angle), handle_position(hinge, yaw, 0.0), atol=1e-9)
+            for _ in range(5):                                   # held there while nothing holds the handle
+                moved.step(moved.q_cmd, render=False)
+            assert task.door_angle_rad(moved.data) == pytest.approx(angle) and not moved.success()
+        assert 0 < ajar < len(seeds)
+    for task in ("wipe", "kettlebell"):                          # the same scenes in both versions
+        with SimWorld(task, render=False, rearranged=True, rearrange_version=1) as one, \
+                SimWorld(task, render=False, rearranged=True) as two:
+            assert one.reset(3).object_state["poses"] == two.reset(3).object_state["poses"]
+
+
+def test_a_door_held_open_lets_go_once_the_gripper_holds_the_handle_and_the_pull_winds_the_spring(tmp_path):
+    # Seed 1's version-2 scene holds the door open; its play grasps the handle at ~2.4 s and pulls.
+    path = tmp_path / "microwave_s1.mcap"
+    with SimWorld("microwave") as world:
+        generate_episode(world, 1, path, duration_s=5.0, start_ns=START_NS)
+    replay = replay_episode(path, tmp_path / "r" / path.name, REARRANGED)
+    meta = read_episode(replay.path).metadata
+    assert '"rearrange_version": 2' in meta["config"]
+
+    def door(p):
+        values = [dict(zip(b["value_names"], b["values"])) for _, b in read_episode(p).messages("/sim/object_state")]
+        return np.array([v["door_angle_deg"] for v in values]), np.array([v["handle_held"] > 0 for v in values])
+
+    (closed, held_closed), (opened, held) = door(path), door(replay.path)
+    assert held.any() and held_closed.any()
+    first = int(np.argmax(held))   # (the latch may let go a tick before a step's end finds the grip)
+    assert np.ptp(opened[:first - 1]) < 1e-6 and opened[0] > 5.0        # held open until the grasp …
+    assert opened.max() > closed.max() + 5.0                             # … then pulled further open than closed
+    # the same pull from further open: the spring, wound further, costs more torque
+    assert replay.torque_difference_max_nm > 0.5
 
 
 def test_a_rearranged_replay_meets_another_scene_and_says_so(episode, tmp_path):
@@ -161,6 +232,7 @@ def test_a_rearranged_replay_meets_another_scene_and_says_so(episode, tmp_path):
     with pytest.raises(ReplayError, match="replay mode"):
         replay_episode(episode, tmp_path / "x.mcap", "sideways")
     assert main(["sim", "replay", str(episode), "--without-objects", "--rearranged", "--out", str(tmp_path / "x")]) == 2
+    assert main(["sim", "replay", str(episode), "--rearrange-version", "1", "--out", str(tmp_path / "x")]) == 2
 
 
 def test_a_probe_episode_is_not_replayed_and_a_folder_is_checked_before_any_is_written(episode, tmp_path):

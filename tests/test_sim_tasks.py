@@ -278,10 +278,12 @@ def test_microwave_play_varies_the_gripper_and_opens_the_door(microwave_world):
 def test_the_cli_knows_the_tasks_and_play_versions_the_simulation_has():
     from hw_core.sim import play
     from hw_core.sim.tasks import TASK_NAMES
+    from hw_core.sim.tasks.base import REARRANGE_VERSION, REARRANGE_VERSIONS
     from tools import sim_cli
 
     assert set(sim_cli.TASK_NAMES) == set(TASK_NAMES)
     assert (sim_cli.PLAY_VERSIONS, sim_cli.PLAY_VERSION) == (play.PLAY_VERSIONS, play.PLAY_VERSION)
+    assert (sim_cli.REARRANGE_VERSIONS, sim_cli.REARRANGE_VERSION) == (REARRANGE_VERSIONS, REARRANGE_VERSION)
 
 
 def test_play_version_2_pushes_beside_the_box_without_touching_it():

@@ -41,7 +41,7 @@ def cmd_train(args) -> int:
                      head_reads_command_features=args.head_reads_command_features,
                      torque_hidden=args.torque_hidden, head_only=args.head_only,
                      own_context_frames=args.own_context, own_context_fraction=args.own_context_fraction,
-                     cache_dir=args.cache_dir, device=args.device)
+                     ema_decay=args.ema_decay, cache_dir=args.cache_dir, device=args.device)
     except (ModelConfigError, DatasetError, TrainingError, ModelFileError) as exc:
         return _error(str(exc))
     return 0
@@ -133,6 +133,10 @@ def register(sub) -> None:
     train.add_argument("--own-context-fraction", type=float, metavar="F",
                        help="dynamics: the fraction of training windows whose context is partly rolled out "
                             "(default 0.5)")
+    train.add_argument("--ema-decay", type=float, metavar="D",
+                       help="dynamics: keep an exponential moving average of the weights with this decay "
+                            "(e.g. 0.999, ~1 000 steps) and write it as model.pt (default 0: the weights as "
+                            "trained; a resumed run keeps its own unless given)")
     train.add_argument("--episodes", type=int, default=240, metavar="N",
                        help="head: training episodes rolled out (spread over the folder; default 240)")
     train.add_argument("--segment", type=int, default=50, metavar="N",

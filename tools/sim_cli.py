@@ -6,7 +6,7 @@ generates N episodes of scripted task-free play (~20 s each at 10 Hz, faster tha
 as MCAP files in the format of a real phase-1 recording: DIR/<task>_s<S>_e<index>.mcap.
 The same task, seed and index give the same episode. A progress bar goes to stderr.
 
-    hapticworld sim replay EPISODE.mcap... --out DIR [--without-objects | --rearranged]
+    hapticworld sim replay EPISODE.mcap... --out DIR [--without-objects | --rearranged [--rearrange-version V]]
 
 replays each simulated episode's recorded commands in its own scene from its seed (with
 --without-objects: the scene without the task's objects, the free-motion torque; with
@@ -32,6 +32,7 @@ from pathlib import Path
 USAGE_ERROR = 2
 TASK_NAMES = ("wipe", "box_pivot", "kettlebell", "microwave")  # hw_core.sim.tasks.TASK_NAMES (not imported: fast --help)
 PLAY_VERSIONS, PLAY_VERSION = (1, 2), 2  # hw_core.sim.play's (not imported: fast --help; a test holds them equal)
+REARRANGE_VERSIONS, REARRANGE_VERSION = (1, 2), 2  # hw_core.sim.tasks.base's, likewise
 
 
 class ProgressBar:
@@ -141,6 +142,11 @@ def replay_command(args) -> int:
         print("hapticworld sim replay: error: --without-objects and --rearranged exclude each other "
               "(choose one scene)", file=sys.stderr)
         return USAGE_ERROR
+    if args.rearrange_version is not None and not args.rearranged:
+        print("hapticworld sim replay: error: --rearrange-version says how a --rearranged replay moves the "
+              "objects; add --rearranged or drop it", file=sys.stderr)
+        return USAGE_ERROR
+    rearrange_version = REARRANGE_VERSION if args.rearrange_version is None else args.rearrange_version
     sources = [Path(p) for p in args.episodes]
     names = [s.name for s in sources]
     twice = sorted({n for n in names if names.count(n) > 1})
@@ -176,8 +182,9 @@ def replay_command(args) -> int:
             recorded = read_recorded(source)
             key = (recorded.task, json.dumps(recorded.settings, sort_keys=True))
             if key not in worlds:
-                worlds[key] = world_for(recorded, mode)
-            summary = replay_episode(recorded, out / source.name, mode, world=worlds[key])
+                worlds[key] = world_for(recorded, mode, rearrange_version)
+            summary = replay_episode(recorded, out / source.name, mode, world=worlds[key],
+                                     rearrange_version=rearrange_version)
             bar.show(i + 1, f"({source.name}: {summary.steps} steps, {said}, torque vs the episode replayed: "
                             f"RMS {summary.torque_difference_rms_nm:.3g} N·m, max {summary.torque_difference_max_nm:.3g} N·m)")
     except (ReplayError, ValueError) as exc:
@@ -217,6 +224,10 @@ def register(subparsers) -> None:
     replay.add_argument("--rearranged", action="store_true",
                         help="move the task's objects after the reset (the board or box aside, the kettlebells "
                              "swapped round, the microwave back past the fingers): the same commands in another scene")
+    replay.add_argument("--rearrange-version", type=int, choices=REARRANGE_VERSIONS, default=None, metavar="V",
+                        help=f"with --rearranged: how the objects move (default {REARRANGE_VERSION}; 1: every object "
+                             f"out of the way, as models/tiny4r's data; 2: also half of the boxes beside the push's "
+                             f"path and half of the microwave doors held open where the closed door stood)")
     replay.set_defaults(func=replay_command)
     context = sub.add_parser("context", help="a context episode for the learned predictor: the arm held where "
                                              "the seed starts it (the physics predictor's start pose)",

@@ -144,6 +144,9 @@ class TrainConfig:
     # first K windows from rest, and episodes shorter than T + K steps, are not trained on.
     own_context_frames: int = 0
     own_context_fraction: float = 0.5
+    # Stage 2: the decay of an exponential moving average of the weights, what the run's
+    # model.pt files hold (hw_core/model/weight_average.py); 0: the weights as trained.
+    ema_decay: float = 0.0
 
 
 @dataclass

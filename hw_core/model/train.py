@@ -20,6 +20,7 @@ on the cached latents.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -43,6 +44,7 @@ from hw_core.model.progress import ProgressBar, plot_learning_curves
 from hw_core.model.rollout import newest_frame_of_window
 from hw_core.model.schedule import NoiseSchedule
 from hw_core.model.seeds import held_out_names
+from hw_core.model.weight_average import WeightAverage
 from hw_core.model.world_model import (
     ModelFileError, WorldModel, model_payload, read_checkpoint, save_world_model,
 )
@@ -284,6 +286,9 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
         objective.requires_grad_(False)
         model.dynamics.torque_head.requires_grad_(True)
     trainable = [p for p in objective.parameters() if p.requires_grad]
+    average = None
+    if stage == "dynamics" and train_cfg.ema_decay > 0:
+        average = WeightAverage(((n, p) for n, p in model.named_parameters() if p.requires_grad), train_cfg.ema_decay)
     wrapped = objective
     if ctx.world_size > 1:
         device_ids = [ctx.device.index] if ctx.device.type == "cuda" else None
@@ -304,6 +309,11 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
         for group in optimizer.param_groups:
             group["initial_lr"] = train_cfg.lr
             group["lr"] = train_cfg.lr * lr_factor(scheduler.last_epoch)
+        if average is not None:
+            if "weight_average" in resume_payload:
+                average.load_state_dict(resume_payload["weight_average"])
+            elif ctx.is_main:
+                log("note: the resumed checkpoint keeps no weight average; it starts from its weights")
     val_batches = batches.val_batches(train_cfg.val_batches) if train_cfg.val_every else []
     progress = ProgressBar(steps, step) if ctx.is_main and show_progress else None
     running: dict[str, float] = {}
@@ -318,6 +328,8 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
         torch.nn.utils.clip_grad_norm_(trainable, train_cfg.grad_clip)
         optimizer.step()
         scheduler.step()
+        if average is not None:
+            average.update()
         step += 1
         for key, value in losses.items():
             running[key] = running.get(key, 0.0) + float(value.detach())
@@ -333,17 +345,21 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
             running, running_count = {}, 0
         if val_batches and (step % train_cfg.val_every == 0 or last):
             history["val_step"].append(step)
-            val_losses = {f"val_{k}": v for k, v in validate(objective, val_batches, model, stage).items()}
+            with average.applied() if average is not None else contextlib.nullcontext():
+                # the weights model.pt holds (the average where the run keeps one)
+                val_losses = {f"val_{k}": v for k, v in validate(objective, val_batches, model, stage).items()}
             for key, value in val_losses.items():
                 history.setdefault(key, []).append(value)
             if progress:
                 progress.update(step, val_losses, force=True)
         if out_dir is not None and (step % train_cfg.checkpoint_every == 0 or last):
             if ctx.is_main:
-                save_checkpoint(model, stage, optimizer, scheduler, step, history, train_cfg, out_dir)
+                save_checkpoint(model, stage, optimizer, scheduler, step, history, train_cfg, out_dir, average)
             ctx.barrier()
     if progress:
         progress.close()
+    if average is not None:   # the model trained is the average, as its model.pt
+        average.copy_to_parameters()
     model.eval()
     return history
 
@@ -383,15 +399,19 @@ def validate(objective: nn.Module, val_batches: list, model: WorldModel, stage: 
 
 
 def save_checkpoint(model: WorldModel, stage: str, optimizer, scheduler, step: int, history: dict,
-                    train_cfg: TrainConfig, out_dir: Path) -> Path:
+                    train_cfg: TrainConfig, out_dir: Path, average: WeightAverage | None = None) -> Path:
+    """stage.pt: the weights as trained, with what resuming needs (the weight average too);
+    for the dynamics also model.pt and model_<step>.pt: the model to use (the average, if kept)."""
     model.step = step
+    extra = {"weight_average": average.state_dict()} if average is not None else {}
     path = save_world_model(model, out_dir / f"{stage}.pt", stage=stage,
                             optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
-                            history=history, train_config=dataclasses.asdict(train_cfg))
+                            history=history, train_config=dataclasses.asdict(train_cfg), **extra)
     if stage == "dynamics":
         # the newest, and every checkpoint's kept beside it: a model's probes can change from one
         # checkpoint to the next (models/tiny4/README.md), so each can be scored afterwards
-        save_world_model(model, out_dir / "model.pt", stage="world_model")
+        with average.applied() if average is not None else contextlib.nullcontext():
+            save_world_model(model, out_dir / "model.pt", stage="world_model")
         kept = out_dir / f"model_{step}.pt"
         shutil.copyfile(out_dir / "model.pt", kept.with_suffix(".part"))
         os.replace(kept.with_suffix(".part"), kept)   # never half a file, even if the run dies here
@@ -427,8 +447,8 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
                  head_reads_command: bool | None = None, head_reads_command_features: bool | None = None,
                  torque_hidden: int | None = None,
                  head_only: bool = False, own_context_frames: int | None = None,
-                 own_context_fraction: float | None = None, cache_dir: Path | str | None = None,
-                 device: str | None = None, show_progress: bool = True) -> Path:
+                 own_context_fraction: float | None = None, ema_decay: float | None = None,
+                 cache_dir: Path | str | None = None, device: str | None = None, show_progress: bool = True) -> Path:
     """Everything `hapticworld train` does; returns the checkpoint written."""
     if stage not in STAGES:
         raise TrainingError(f"unknown stage {stage!r} (stages: {', '.join(STAGES)})")
@@ -501,6 +521,12 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
             cfg.validate()
         except ModelConfigError as exc:
             raise TrainingError(f"--own-context / --own-context-fraction: {exc}") from None
+    if ema_decay is not None:
+        # How the run's model is made, not a shape: any dynamics run may set it, a resumed one too.
+        if stage != "dynamics" or not 0.0 <= ema_decay < 1.0:
+            raise TrainingError(f"--ema-decay {ema_decay}: the decay in [0, 1) of a `train dynamics` run's weight "
+                                f"average (0: none; 0.999 averages over ~1 000 steps)")
+        cfg = dataclasses.replace(cfg, train_dynamics=dataclasses.replace(cfg.train_dynamics, ema_decay=ema_decay))
     ae_payload = ae_path = None
     if stage == "dynamics" and resume_payload is None and init_payload is None:
         ae_path = Path(autoencoder) if autoencoder is not None else out_dir / "autoencoder.pt"

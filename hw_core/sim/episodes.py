@@ -110,10 +110,14 @@ class RecordedSteps(NamedTuple):
 
 
 def sim_settings(world: SimWorld, obs: StepResult, steps: int, jpeg_quality: int) -> dict:
-    """The simulation settings an episode's metadata records (its "config" → "sim")."""
-    return {"physics_hz": round(1.0 / PHYSICS_DT_S), "control_hz": CONTROL_HZ, "rate_hz": 1.0 / STEP_S,
-            "image_sizes": sorted(obs.frames, reverse=True), "gravity_feedforward": world.gravity_feedforward,
-            "command_interp": world.command_interp, "duration_s": steps * STEP_S, "jpeg_quality": jpeg_quality}
+    """The simulation settings an episode's metadata records (its "config" → "sim"); a
+    rearranged scene's also say its version (one recorded before versions were is version 1)."""
+    settings = {"physics_hz": round(1.0 / PHYSICS_DT_S), "control_hz": CONTROL_HZ, "rate_hz": 1.0 / STEP_S,
+                "image_sizes": sorted(obs.frames, reverse=True), "gravity_feedforward": world.gravity_feedforward,
+                "command_interp": world.command_interp, "duration_s": steps * STEP_S, "jpeg_quality": jpeg_quality}
+    if world.rearranged:
+        settings["rearrange_version"] = world.rearrange_version
+    return settings
 
 
 def episode_metadata(world: SimWorld, seed: int, episode: str, start_ns: int, settings: dict, **extra) -> dict:

@@ -23,8 +23,9 @@ and never in contact.
 
 `rearranged=True` keeps the objects but moves them after the seed's reset (`Task.rearrange`,
 from a draw of its own, so the arm's start is the seed's): the board or the box moved aside,
-the kettlebells swapped round, the microwave moved back past the fingers' reach. Replayed
-there, commands made for the original scene meet another one (replay.py).
+the kettlebells swapped round, the microwave moved back past the fingers' reach or (version 2
+of `rearrange_version`) its door held open where the closed door stood. Replayed there,
+commands made for the original scene meet another one (replay.py).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from hw_core.sim.render import SceneRenderer
 from hw_core.sim.robot_mjcf import finger_m_per_rad
 from hw_core.sim.scene import load_model
 from hw_core.sim.tasks import Task, make_task
+from hw_core.sim.tasks.base import REARRANGE_VERSION, REARRANGE_VERSIONS
 
 N_JOINTS = len(JOINT_NAMES)  # 8
 STEP_S = 0.1                 # one world step (10 Hz)
@@ -67,16 +69,21 @@ class SimWorld:
     def __init__(self, task: str | Task = "wipe", image_sizes=(128, 64), *,
                  gravity_feedforward: bool = True, command_interp: str = "ramp",
                  joint_friction: bool = True, mount: Mount | str | None = None,
-                 render: bool = True, without_objects: bool = False, rearranged: bool = False):
+                 render: bool = True, without_objects: bool = False, rearranged: bool = False,
+                 rearrange_version: int = REARRANGE_VERSION):
         """task: a task name or Task; image_sizes: the square frames each step returns [px];
         mount: the arm's mount (the table and camera are laid out for the default body mount);
         without_objects: leave the task's objects out; rearranged: move them after each reset
-        (see the module docstring)."""
+        (see the module docstring), as `rearrange_version` (one of REARRANGE_VERSIONS) does."""
         if command_interp not in ("ramp", "hold"):
             raise ValueError(f"command_interp must be 'ramp' or 'hold', got {command_interp!r}")
         self.task = make_task(task) if isinstance(task, str) else task
         self.without_objects = bool(without_objects)
         self.rearranged = bool(rearranged)
+        if rearrange_version not in REARRANGE_VERSIONS:
+            raise ValueError(f"rearrange version {rearrange_version}: one of "
+                             f"{', '.join(map(str, REARRANGE_VERSIONS))}")
+        self.rearrange_version = int(rearrange_version)
         if self.without_objects and self.rearranged:
             raise ValueError("a scene is either without its objects or rearranged, not both")
         self.model = load_model(self.task, mount, joint_friction, with_objects=not self.without_objects)
@@ -128,7 +135,8 @@ class SimWorld:
             mujoco.mj_resetData(self._task_model, self._task_data)
         self.task.reset(self._task_model, self._task_data, rng)
         if self.rearranged:  # its own draw: the arm's start below stays the seed's
-            self.task.rearrange(m, d, np.random.default_rng(np.random.SeedSequence([self.seed, 7919, 1])))
+            self.task.rearrange(m, d, np.random.default_rng(np.random.SeedSequence([self.seed, 7919, 1])),
+                                self.rearrange_version)
         tool = self.task.tool
         jitter = np.array([rng.uniform(-j, j) for j in HOME_JITTER_M])
         q0 = self._solve_tool(self.home_q, np.add(tool.home_tip, jitter), iterations=100)

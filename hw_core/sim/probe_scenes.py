@@ -134,20 +134,6 @@ class KettlebellMasses(Probe):
 
 
 # ----------------------------------------------------------------------------- microwave
-class ProbeMicrowaveTask(MicrowaveTask):
-    """The microwave with a latch for probes: while `latch_rad` is set, the door is held at
-    that angle (reset at every control tick), as a hand would hold it until the gripper has
-    closed on the handle; the probe lets go of it at a fixed step."""
-
-    latch_rad: float | None = None
-
-    def on_control_tick(self, model, data):
-        super().on_control_tick(model, data)
-        if self.latch_rad is not None:
-            data.qpos[self._door_qpos] = self.latch_rad
-            data.qvel[self._door_dof] = 0.0
-
-
 class MicrowaveProbe(Probe):
     task = "microwave"
     measure_phases = ("pull", "hold")
@@ -155,7 +141,7 @@ class MicrowaveProbe(Probe):
     pull_speed = 0.08
 
     def make_task(self):
-        return ProbeMicrowaveTask()
+        return MicrowaveTask()
 
     def grasp_and_pull(self, op, hinge, yaw, from_rad, to_rad, wait_steps: int = 0):
         approach = np.asarray(op.task.tool.direction, float)
@@ -198,8 +184,8 @@ class MicrowaveDoorAngle(MicrowaveProbe):
     """The same grasp and pull from two door angles. The cabinet is turned about the hinge by
     the difference, so the door (and its handle) stands at the same place in both and the same
     commands grasp it and pull it along the same arc; only the spring, wound further in the
-    more open door, pulls back harder. A latch holds the door at its angle until the gripper has
-    closed (ProbeMicrowaveTask)."""
+    more open door, pulls back harder. The task's latch holds the door at its angle until the
+    gripper has closed; the probe lets go of it at a fixed step."""
 
     name = "door_angle"
     question = "the same pull from two door angles (8° and 30° open)"

@@ -48,6 +48,7 @@ from hw_core.sim.episodes import (
 )
 from hw_core.sim.follower import SimWorld
 from hw_core.sim.tasks import TASK_NAMES
+from hw_core.sim.tasks.base import REARRANGE_VERSION, REARRANGE_VERSIONS
 
 FREE_MOTION = "free_motion"
 WITH_OBJECTS = "with_objects"
@@ -130,15 +131,18 @@ def read_recorded(path: Path | str) -> RecordedEpisode:
                            original_file=str(meta.get("replay_source") or path.name))
 
 
-def world_for(recorded: RecordedEpisode, mode: str) -> SimWorld:
-    """A SimWorld with the episode's task and simulation settings, for a replay of `mode`."""
+def world_for(recorded: RecordedEpisode, mode: str, rearrange_version: int = REARRANGE_VERSION) -> SimWorld:
+    """A SimWorld with the episode's task and simulation settings, for a replay of `mode`
+    (`rearrange_version`: which rearranged scenes, for REARRANGED)."""
     if mode not in MODES:
         raise ReplayError(f"replay mode {mode!r}: one of {', '.join(MODES)}")
+    if rearrange_version not in REARRANGE_VERSIONS:
+        raise ReplayError(f"rearrange version {rearrange_version}: one of {', '.join(map(str, REARRANGE_VERSIONS))}")
     s = recorded.settings
     return SimWorld(recorded.task, image_sizes=tuple(s.get("image_sizes", (128, 64))),
                     gravity_feedforward=bool(s.get("gravity_feedforward", True)),
                     command_interp=str(s.get("command_interp", "ramp")), without_objects=mode == FREE_MOTION,
-                    rearranged=mode == REARRANGED)
+                    rearranged=mode == REARRANGED, rearrange_version=rearrange_version)
 
 
 def world_mode(world: SimWorld) -> str:
@@ -181,10 +185,10 @@ def replay_commands(world: SimWorld, seed: int, commands: np.ndarray, path: Path
 
 
 def replay_episode(episode: Path | str | RecordedEpisode, out_path: Path | str, mode: str = FREE_MOTION, *,
-                   world: SimWorld | None = None) -> ReplaySummary:
+                   world: SimWorld | None = None, rearrange_version: int = REARRANGE_VERSION) -> ReplaySummary:
     """Replay one episode (a file, or one read_recorded has read already) in the scene of `mode`
-    (one of MODES) into `out_path` (a new file). `world`: a SimWorld of the episode's task and
-    mode to reuse (one is built otherwise)."""
+    (one of MODES; rearranged as `rearrange_version`) into `out_path` (a new file). `world`: a
+    SimWorld of the episode's task and mode to reuse (one is built otherwise)."""
     if mode not in MODES:
         raise ReplayError(f"replay mode {mode!r}: one of {', '.join(MODES)}")
     began = time.perf_counter()
@@ -193,10 +197,13 @@ def replay_episode(episode: Path | str | RecordedEpisode, out_path: Path | str, 
     if out_path.exists():
         raise ReplayError(f"{out_path} exists (episodes are never overwritten; choose another --out)")
     own = world is None
-    world = world or world_for(recorded, mode)
+    world = world or world_for(recorded, mode, rearrange_version)
     if world.task.name != recorded.task or world_mode(world) != mode:
         raise ReplayError(f"the world given is a {world.task.name} scene ({world_mode(world)}), the replay a "
                           f"{recorded.task} one ({mode})")
+    if mode == REARRANGED and world.rearrange_version != rearrange_version:
+        raise ReplayError(f"the world given is rearranged as version {world.rearrange_version}, the replay asks "
+                          f"for version {rearrange_version}")
     try:
         out_path.parent.mkdir(parents=True, exist_ok=True)
         written = replay_commands(

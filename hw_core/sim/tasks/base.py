@@ -17,6 +17,12 @@ import numpy as np
 
 from hw_core.sim.robot_mjcf import ROBOT_BIT
 
+# The rearranged scenes' versions (`sim replay --rearranged --rearrange-version`): 1 moves every
+# object out of the motions' way (the data of models/tiny4r); 2 also leaves half of the boxes in
+# view beside the push's path and opens half of the microwave doors (tasks' `rearrange`).
+REARRANGE_VERSIONS = (1, 2)
+REARRANGE_VERSION = 2
+
 
 @dataclass(frozen=True)
 class ToolUse:
@@ -72,9 +78,11 @@ class Task:
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
         """Randomise the objects for a new episode (data is fresh from mj_resetData)."""
 
-    def rearrange(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
+    def rearrange(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator,
+                  version: int = REARRANGE_VERSION) -> None:
         """Move the objects after `reset` so that motions made for where they lay meet something
-        else: the same commands in another scene (`sim replay --rearranged`, replay.py)."""
+        else: the same commands in another scene (`sim replay --rearranged`, replay.py).
+        `version` (REARRANGE_VERSIONS) keeps the scenes of older replays reproducible."""
         raise NotImplementedError(f"task {self.name!r} has no rearranged scene")
 
     def after_settle(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:

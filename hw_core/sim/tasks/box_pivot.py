@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 
 from hw_core.sim.scene import TABLE_TOP_Z
-from hw_core.sim.tasks.base import Task, ToolUse, body_pose, set_free_pose, yaw_quat
+from hw_core.sim.tasks.base import REARRANGE_VERSION, Task, ToolUse, body_pose, set_free_pose, yaw_quat
 
 BOX_HALF_M = (0.08, 0.035, 0.03)   # along u (long), across, up
 BOX_MASS_KG = 0.3
@@ -38,6 +38,7 @@ PIVOT_X = (0.36, 0.40)             # m, where the pivot edge lies (the box is ne
 PIVOT_Y = (-0.30, -0.12)
 YAW = (-0.25, 0.25)                # rad
 AWAY_X, AWAY_Y = (0.56, 0.62), (-0.56, -0.46)   # m, the box moved out of the way (rearrange)
+BESIDE_M = (0.10, 0.15)            # m, the box moved sideways off the push's path (rearrange, version 2)
 
 
 @dataclass
@@ -96,12 +97,21 @@ class BoxPivotTask(Task):
         data.mocap_quat[self._fixture_mocap] = yaw_quat(self.yaw)
         mujoco.mj_kinematics(model, data)
 
-    def rearrange(self, model, data, rng):
-        """The box moved out of the way to the table's far corner (the fixture stays): the
-        pushes made for it meet nothing, or the fixture's lip. `pivot`, `yaw` and `targets()`
-        stay the fixture's (what the play aimed at); a replay reads none of them."""
-        away = [rng.uniform(*AWAY_X), rng.uniform(*AWAY_Y), TABLE_TOP_Z + BOX_HALF_M[2]]
-        set_free_pose(model, data, "box", away, yaw_quat(rng.uniform(*YAW)))
+    def rearrange(self, model, data, rng, version=REARRANGE_VERSION):
+        """The box moved out of the way (the fixture stays): the pushes made for it meet
+        nothing, or the fixture's lip. Version 1 puts it in the table's far corner; version 2
+        does so for half of the draws and for the other half slides it sideways, off the push's
+        path but still beside the fixture and in the middle of the frame (the probe's "away"
+        spot is the corner). `pivot`, `yaw` and `targets()` stay the fixture's (what the play
+        aimed at); a replay reads none of them."""
+        if version >= 2 and rng.random() < 0.5:
+            across = np.array([-np.sin(self.yaw), np.cos(self.yaw), 0.0])
+            side = rng.choice((-1.0, 1.0)) * rng.uniform(*BESIDE_M)
+            centre = self.pivot - self.push_direction * BOX_HALF_M[0] + across * side + [0.0, 0.0, BOX_HALF_M[2]]
+            set_free_pose(model, data, "box", centre, yaw_quat(self.yaw))
+        else:
+            away = [rng.uniform(*AWAY_X), rng.uniform(*AWAY_Y), TABLE_TOP_Z + BOX_HALF_M[2]]
+            set_free_pose(model, data, "box", away, yaw_quat(rng.uniform(*YAW)))
         mujoco.mj_kinematics(model, data)
 
     def tilt_deg(self, data) -> float:

@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from hw_core.sim.scene import TABLE_TOP_Z
-from hw_core.sim.tasks.base import Task, ToolUse, body_pose, set_free_pose, yaw_quat
+from hw_core.sim.tasks.base import REARRANGE_VERSION, Task, ToolUse, body_pose, set_free_pose, yaw_quat
 
 MASSES_KG = (2.3, 4.5, 6.8)
 COLOURS = ("0.30 0.75 0.25 1", "0.20 0.35 0.85 1", "0.85 0.15 0.12 1")
@@ -93,9 +93,9 @@ class KettlebellTask(Task):
         mujoco.mj_kinematics(model, data)
         self.after_settle(model, data)
 
-    def rearrange(self, model, data, rng):
+    def rearrange(self, model, data, rng, version=REARRANGE_VERSION):
         """Every kettlebell moved to another's spot (a cyclic shift, either way): each push made
-        for one kettlebell meets another mass."""
+        for one kettlebell meets another mass (every version)."""
         shift = int(rng.integers(1, len(MASSES_KG)))
         poses = [(data.xpos[b].copy(), data.xquat[b].copy()) for b in self._bodies]
         for i in range(len(MASSES_KG)):

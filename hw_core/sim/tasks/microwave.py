@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 
 from hw_core.sim.scene import TABLE_TOP_Z
-from hw_core.sim.tasks.base import Task, ToolUse, body_pose, yaw_quat
+from hw_core.sim.tasks.base import REARRANGE_VERSION, Task, ToolUse, body_pose, yaw_quat
 
 CABINET_HALF_M = (0.13, 0.17, 0.10)        # depth (x), width (y), height (z)
 CABINET_CENTRE = (0.13, -0.16, 0.101)      # in the cabinet frame: the hinge sits 1 cm in from its left side
@@ -52,6 +52,7 @@ HINGE_X = (0.39, 0.43)                     # m, where the hinge line stands (ran
 HINGE_Y = (-0.12, -0.06)
 YAW = (-0.15, 0.15)                        # rad
 BACK_M = (0.04, 0.06)                      # m, the cabinet moved back so the handle is missed (rearrange)
+AJAR_DEG = (5.0, 35.0)                     # the door held open this far, the handle where it was (rearrange 2)
 
 
 def door_rotation(yaw: float, angle: float) -> np.ndarray:
@@ -140,17 +141,42 @@ class MicrowaveTask(Task):
         return [g for g in range(model.ngeom)
                 if int(model.geom_bodyid[g]) in bodies and model.geom_contype[g] != 0]
 
+    # The latch: while `latch_rad` is set the door is held at that angle (set again at every
+    # control tick), as a hand holds it; with `latch_until_held` it lets go once the gripper
+    # holds the handle. Probes set it and let go at a fixed step; rearranged scenes use it.
+    latch_rad = None
+    latch_until_held = False
+
     def reset(self, model, data, rng):
+        self.latch_rad, self.latch_until_held = None, False
         self.yaw = float(rng.uniform(*YAW))
         self.hinge = np.array([rng.uniform(*HINGE_X), rng.uniform(*HINGE_Y), TABLE_TOP_Z])
         self.place(model, data, self.hinge, self.yaw)
 
-    def rearrange(self, model, data, rng):
-        """The cabinet moved straight back (along its own depth): the fingers close short of the
-        handle and the pulls made for it pull nothing. Its back then stands past the table's far
-        edge by up to ~8 cm (it is fixed in place, and that edge is at the top of the frame)."""
+    def rearrange(self, model, data, rng, version=REARRANGE_VERSION):
+        """Version 1: the cabinet moved straight back (along its own depth): the fingers close
+        short of the handle and the pulls made for it pull nothing. Its back then stands past
+        the table's far edge by up to ~8 cm (it is fixed in place, and that edge is at the top
+        of the frame). Version 2 does that for half of the draws; for the other half the door
+        stands open by AJAR_DEG with the cabinet turned about the hinge by as much, so the door
+        and its handle stand where the closed door stood: the same grasps and pulls meet a
+        spring wound further, the door held (latched) until the gripper holds the handle."""
+        if version >= 2 and rng.random() < 0.5:
+            ajar = np.radians(rng.uniform(*AJAR_DEG))
+            self.place(model, data, self.hinge, self.yaw + ajar, ajar)
+            self.latch_rad, self.latch_until_held = ajar, True
+            return
         back = rng.uniform(*BACK_M) * np.array([np.cos(self.yaw), np.sin(self.yaw), 0.0])
         self.place(model, data, self.hinge + back, self.yaw)
+
+    def on_control_tick(self, model, data):
+        if self.latch_rad is None:
+            return
+        if self.latch_until_held and self.handle_held(data):
+            self.latch_rad = None
+            return
+        data.qpos[self._door_qpos] = self.latch_rad
+        data.qvel[self._door_dof] = 0.0
 
     def place(self, model, data, hinge, yaw: float, door_angle_rad: float = 0.0) -> None:
         """Put the cabinet's hinge at `hinge` (world) turned by `yaw`, the door at an angle, at

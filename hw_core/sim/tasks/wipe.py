@@ -25,7 +25,7 @@ import numpy as np
 
 from hw_core.sim.robot_mjcf import finger_m_per_rad
 from hw_core.sim.scene import TABLE_TOP_Z
-from hw_core.sim.tasks.base import Task, ToolUse, body_pose, contact_normal_force
+from hw_core.sim.tasks.base import REARRANGE_VERSION, Task, ToolUse, body_pose, contact_normal_force
 
 NUM_MARKS = 10
 ERASE_FORCE_N = 4.0
@@ -137,9 +137,9 @@ class WipeTask(Task):
         self.pad_force_n = 0.0
         mujoco.mj_kinematics(model, data)
 
-    def rearrange(self, model, data, rng):
+    def rearrange(self, model, data, rng, version=REARRANGE_VERSION):
         """The board moved aside, to the table's far edge (in view, past the strokes' reach): the
-        strokes made for it go through the air."""
+        strokes made for it go through the air (every version)."""
         aside = [rng.uniform(*ASIDE_X), rng.uniform(*ASIDE_Y), TABLE_TOP_Z + BOARD_HALF_M[2]]
         data.mocap_pos[self._board_mocap] = aside
         mujoco.mj_kinematics(model, data)
