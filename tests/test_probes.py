@@ -157,6 +157,11 @@ def test_eval_probe_physics_only_json_and_plot(generated, cache, tmp_path, capsy
     (report,) = result["probes"]
     assert report["from_cache"] and report["physics_ordered"] and report["commands_identical"]
     assert (tmp_path / "probe_box_pivot.png").is_file()
+    monkeypatch.undo()                       # shipped models again: `--model none` still asks physics alone
+    assert main(["eval", "probe", "box_pivot", "--cache", str(cache / "box_pivot"), "--out", str(tmp_path),
+                 "--model", "none", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["model"] is None and result["passed"] == {} and result["model_choice"].startswith("none")
 
 
 def test_eval_probe_runs_a_saved_commands_only_baseline_and_says_why_it_fails(generated, cache, tmp_path, capsys,

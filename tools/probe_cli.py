@@ -31,7 +31,7 @@ def cmd_probe(args) -> int:
     if args.task not in PROBE_TASKS:
         return _error(f"no probes for task {args.task!r}; choose one of {', '.join(PROBE_TASKS)}")
     for flag, path in (("--model", args.model), ("--baseline", args.baseline)):
-        if path is not None and not Path(path).is_file():
+        if path is not None and not (flag == "--model" and str(path) == "none") and not Path(path).is_file():
             return _error(f"{flag} {path}: no such file")
     from hw_core.model.evaluate import EvaluationError
     from hw_core.model.probe import format_probes, run_probes

@@ -197,7 +197,8 @@ def run_probes(task: str, model: Path | str | None = None, baseline=None, *, cac
                out_dir: Path | str | None = None, regenerate: bool = False, log=None,
                min_fraction: float = MIN_FRACTION, plot: bool = True, device: str | None = "cpu",
                bf16: bool = False) -> dict:
-    """Every probe of `task`: generate (or reuse) its episodes, run the predictors, judge."""
+    """Every probe of `task`: generate (or reuse) its episodes, run the predictors, judge.
+    `model`: a model file, None for the task's shipped model, "none" for the physics alone."""
     if task not in PROBES:
         raise EvaluationError(f"no probes for task {task!r}; choose one of {', '.join(PROBES)}")
     import torch
@@ -205,6 +206,8 @@ def run_probes(task: str, model: Path | str | None = None, baseline=None, *, cac
     model_choice = "given"
     if model is None:
         model, model_choice = shipped_model_of(task)
+    elif str(model) == "none":
+        model, model_choice = None, "none: the physics alone"
     predictors = []
     if model is not None:
         predictors.append(world_model_predictor(model, device, bf16))
