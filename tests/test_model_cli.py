@@ -459,6 +459,26 @@ def test_train_head_fits_the_head_on_the_models_own_rollouts(workspace, capsys):
         assert "keep the context features" in capsys.readouterr().err
 
 
+def test_a_vision_only_model_from_a_trained_one_keeps_its_trunk_and_drops_the_head(workspace, trained_model,
+                                                                                     capsys):
+    from hw_core.model.world_model import load_world_model, read_checkpoint
+
+    root, data, _ = workspace
+    out = root / "vision_only"
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(out), "--cache-dir", str(root / "cache"),
+                "--init", str(trained_model), "--steps", "1", "--no-torque-head"]) == 0
+    made, start = read_checkpoint(out / "model.pt"), read_checkpoint(trained_model)
+    assert not made["config"]["dynamics"]["torque_head"]
+    assert not any(k.startswith("dynamics.torque_head.") for k in made["state_dict"])
+    assert set(made["state_dict"]) == {k for k in start["state_dict"] if not k.startswith("dynamics.torque_head.")}
+    assert all(torch.equal(start["state_dict"][k], v) for k, v in made["state_dict"].items() if k.startswith("autoencoder."))
+    assert load_world_model(out / "model.pt").dynamics.torque_head is None
+    capsys.readouterr()
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(root / "x"), "--cache-dir", str(root / "cache"),
+                "--init", str(trained_model), "--steps", "1", "--no-torque-head", "--head-only"]) == 2
+    assert "choose one" in capsys.readouterr().err
+
+
 def test_a_weight_average_is_what_model_pt_holds_and_a_resumed_run_goes_on_averaging(workspace, trained_model,
                                                                                          capsys):
     from hw_core.model.world_model import read_checkpoint
@@ -479,6 +499,12 @@ def test_a_weight_average_is_what_model_pt_holds_and_a_resumed_run_goes_on_avera
     assert run(["train", "dynamics", *common, "--resume", str(out / "dynamics.pt"), "--steps", "5"]) == 0
     resumed = read_checkpoint(out / "dynamics.pt")
     assert resumed["weight_average"]["updates"] == 5 and resumed["config"]["train_dynamics"]["ema_decay"] == 0.9
+    # fine-tuning the averaged model is a run of its own: no average unless asked
+    again = root / "from_averaged"
+    assert run(["train", "dynamics", "--data", str(data), "--out", str(again), "--cache-dir", str(cache),
+                "--init", str(out / "model.pt"), "--steps", "1"]) == 0
+    assert read_checkpoint(again / "dynamics.pt")["config"]["train_dynamics"]["ema_decay"] == 0.0
+    assert "weight_average" not in read_checkpoint(again / "dynamics.pt")
     capsys.readouterr()
     assert run(["train", "autoencoder", "--data", str(data), "--out", str(root / "ae_avg"), "--cache-dir", str(cache),
                 "--config", str(workspace[2]), "--steps", "1", "--ema-decay", "0.9"]) == 2

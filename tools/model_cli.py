@@ -112,7 +112,7 @@ def register(sub) -> None:
     train.add_argument("--init", type=Path, metavar="M",
                        help="dynamics only: start from this model file's weights and normalisation "
                             "(fine-tuning, e.g. models/tiny/model.pt on new recordings); a fresh optimiser")
-    train.add_argument("--no-torque-head", action="store_true", help="train the vision-only variant")
+    train.add_argument("--no-torque-head", action="store_true", help="train the vision-only variant (with --init M: from M's trunk, its head dropped)")
     train.add_argument("--head-reads-command", action=argparse.BooleanOptionalAction, default=None,
                        help="dynamics: the torque head also reads the command embedding (issue 14's variant "
                             "(b)); --no-head-reads-command the paper's head (default: the config's, or the "

@@ -469,9 +469,13 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
         # … but not how that model was trained: whether this run trains the head alone is its own.
         cfg = dataclasses.replace(cfg, train_dynamics=dataclasses.replace(
             cfg.train_dynamics, head_only=False, own_context_frames=TrainConfig.own_context_frames,
-            own_context_fraction=TrainConfig.own_context_fraction))
+            own_context_fraction=TrainConfig.own_context_fraction, ema_decay=TrainConfig.ema_decay))
         if not torque_head:
-            raise TrainingError("--init keeps the model's torque head; --no-torque-head needs a new run")
+            # The vision-only variant from a trained model: its trunk and frames, the head dropped
+            # (the trunk keeps what the torque loss taught it; a new run has none of that).
+            if head_only:
+                raise TrainingError("--head-only trains the torque head, --no-torque-head drops it: choose one")
+            cfg = dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, torque_head=False))
     if resume is not None:
         resume_payload = read_checkpoint(resume)
         if resume_payload.get("stage") != stage:
@@ -568,7 +572,7 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
     elif init_payload is not None:
         # Weights and normalisation of the model; a fresh optimiser, warm-up and step count.
         state = init_payload["state_dict"]
-        if new_head:
+        if new_head or not cfg.dynamics.torque_head:
             state = {k: v for k, v in state.items() if not k.startswith("dynamics.torque_head.")}
         missing, unexpected = model.load_state_dict(state, strict=False)
         if unexpected or any(not k.startswith("dynamics.torque_head.") or not new_head for k in missing):
