@@ -148,6 +148,12 @@ def test_windows_split_normalisation_and_cache(tmp_path):
     assert ds.train_names and ds.val_names
     assert set(ds.train_names).isdisjoint(ds.val_names)
     assert split_names(ds.names, 0.3) == (ds.train_names, ds.val_names)
+    # The copies of one episode (a play episode and its replays keep its file name) fall together.
+    copies = [f"{folder}/{n}" for n in ds.names for folder in ("play", "free", "rearranged")]
+    train, val = split_names(copies, 0.3)
+    assert train and val
+    assert {c.split("/")[1] for c in val}.isdisjoint(c.split("/")[1] for c in train)
+    assert all(len([c for c in val if c.endswith("/" + n)]) in (0, 3) for n in ds.names)
     # Windows never cross an episode: 20 - 4 + 1 per episode.
     starts = ds.window_starts("train", 4)
     assert len(starts) == 17 * len(ds.train_names)

@@ -9,8 +9,9 @@ as the replay predictor does):
 - torques: the measured follower torques `tau` of `/follower/state`.
 
 Windows are `window` consecutive grid steps of one episode. The split into training and
-validation episodes is fixed by the episodes' names (a hash), so it never changes when episodes
-are added or the directory is copied. The per-joint mean/std of actions and torques come from
+validation episodes is fixed by the episodes' file names (a hash of the name without its
+folder), so it never changes when episodes are added or the directory is copied, and a play
+episode and its replays (which keep its file name) fall on the same side. The per-joint mean/std of actions and torques come from
 the training episodes and are stored with the model.
 
 The cache is one .npz per data fingerprint (the episodes' names and contents, the topics, the
@@ -99,23 +100,29 @@ def episode_digests(data_dir: Path | str, names: list[str] | None = None) -> dic
     return {name: episode_digest(paths[name]) for name in (names if names is not None else paths)}
 
 
+def _split_hash(name: str) -> str:
+    """What decides an episode's side: its file name without the folder, so the copies of one
+    episode (a play episode and its replays, `sim replay` keeps the file name) fall together."""
+    return hashlib.sha1(Path(name).name.encode()).hexdigest()
+
+
 def is_validation(name: str, val_fraction: float) -> bool:
-    """Fixed by the name: the first 8 hex digits of its SHA-1 as a number in [0, 1)."""
-    return int(hashlib.sha1(name.encode()).hexdigest()[:8], 16) / 16**8 < val_fraction
+    """Fixed by the file name: the first 8 hex digits of its SHA-1 as a number in [0, 1)."""
+    return int(_split_hash(name)[:8], 16) / 16**8 < val_fraction
 
 
 def split_names(names: list[str], val_fraction: float) -> tuple[list[str], list[str]]:
-    """(train, validation) episode names. With two or more episodes both sides get at least
-    one (the lowest-hash name is moved to validation, or the highest back to training)."""
+    """(train, validation) episode names. With two or more file names both sides get at least
+    one (the lowest-hash file name is moved to validation, or the highest back to training,
+    each with every copy of it)."""
     val = [n for n in names if is_validation(n, val_fraction)]
-    train = [n for n in names if n not in val]
-    if len(names) >= 2 and val_fraction > 0:
-        by_hash = sorted(names, key=lambda n: hashlib.sha1(n.encode()).hexdigest())
+    hashes = sorted({_split_hash(n) for n in names})
+    if len(hashes) >= 2 and val_fraction > 0:
         if not val:
-            val = [by_hash[0]]
+            val = [n for n in names if _split_hash(n) == hashes[0]]
         if len(val) == len(names):
-            val.remove(by_hash[-1])
-        train = [n for n in names if n not in val]
+            val = [n for n in val if _split_hash(n) != hashes[-1]]
+    train = [n for n in names if n not in val]
     return train, val
 
 
