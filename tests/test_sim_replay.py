@@ -235,7 +235,7 @@ def test_a_rearranged_replay_meets_another_scene_and_says_so(episode, tmp_path):
     assert main(["sim", "replay", str(episode), "--rearrange-version", "1", "--out", str(tmp_path / "x")]) == 2
 
 
-def test_a_probe_episode_is_not_replayed_and_a_folder_is_checked_before_any_is_written(episode, tmp_path):
+def test_a_probe_episode_is_not_replayed_and_a_folder_is_checked_before_any_is_written(episode, tmp_path, capsys):
     from hw_core.data.episode_writer import EpisodeWriter
 
     probe = tmp_path / "in" / "probe.mcap"
@@ -256,3 +256,11 @@ def test_a_probe_episode_is_not_replayed_and_a_folder_is_checked_before_any_is_w
     shutil.copy(episode, twin)
     assert main(["sim", "replay", str(episode), str(twin), "--out", str(out)]) == 2
     assert not (out / episode.name).exists()
+    # a simulated episode without the commands to replay is found before any is written too
+    empty = tmp_path / "empty" / "kettlebell_s1_e0001.mcap"
+    empty.parent.mkdir()
+    with EpisodeWriter(empty, {"task": "kettlebell", "source": "sim", "seed": "1"}):
+        pass
+    assert main(["sim", "replay", str(episode), str(empty), "--out", str(out)]) == 2
+    assert not (out / episode.name).exists()
+    assert "no /follower/cmd topic" in capsys.readouterr().err

@@ -79,14 +79,21 @@ class RecordedEpisode:
 
 
 def check_replayable(path: Path | str, meta: dict | None = None) -> dict:
-    """The metadata of an episode that can be replayed (a simulated one, not a probe's);
-    ReplayError naming the file and why otherwise. Reads only the metadata (`meta` if given)."""
+    """The metadata of an episode that can be replayed (a simulated one, not a probe's, with the
+    topics a replay reads); ReplayError naming the file and why otherwise. Reads only the file's
+    summary (none of it when `meta` is given: then the caller checks the topics)."""
     path = Path(path)
     if meta is None:
         try:
-            meta = read_episode(path).metadata
+            episode = read_episode(path)
         except EpisodeReadError as exc:
             raise ReplayError(str(exc)) from None
+        meta = episode.metadata
+        check_replayable(path, meta)
+        missing = [t for t in (COMMAND_TOPIC, STATE_TOPIC) if t not in episode.topics()]
+        if missing:
+            raise ReplayError(f"{path}: no {missing[0]} topic to replay")
+        return meta
     if meta.get("probe"):
         raise ReplayError(f"{path}: a probe episode ({meta['probe']}, variant {meta.get('probe_variant')}); its "
                           f"scene is arranged by the probe, not made by its seed (`hapticworld eval probe` "
