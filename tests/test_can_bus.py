@@ -198,15 +198,14 @@ def test_corrupted_frames_are_counted_and_the_motor_reported(emulated):
 
 def test_command_timeout_drops_motors_out_with_0xD(emulated):
     emu = emulated.emulator
-    arm = ArmConfig(feedback_deadline_s=0.2, silence_limit_s=0.5, reply_timeout_s=0.2, command_timeout_s=0.02)
+    # 0.2 s: long enough that a loaded machine's stall between the enable and the first command
+    # does not already drop the motors out (a fault raised outside the check below)
+    arm = ArmConfig(feedback_deadline_s=0.2, silence_limit_s=0.5, reply_timeout_s=0.2, command_timeout_s=0.2)
     with MotorBus(emulated.bus_config, arm) as mb:
-        mb.enable()  # writes TIMEOUT = 0.02 s / 50 µs = 400 first
+        mb.enable()  # writes TIMEOUT = 0.2 s / 50 µs = 4000 first
         with emu.lock:
-            assert [m.registers[Register.TIMEOUT] for m in emu.motors] == [400] * 8
-        try:
-            mb.send_mit(HOLD)
-        except MotorFault:  # the host stalled over 20 ms since the enable: the same hang, come early
-            pass
+            assert [m.registers[Register.TIMEOUT] for m in emu.motors] == [4000] * 8
+        mb.send_mit(HOLD)
         # the host stops sending (as if it hung); wait until the motors have dropped out
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:
