@@ -324,8 +324,9 @@ def test_the_shipped_cards_name_their_tasks():
     assert {shipped_model_for({t}).name for t in ("box_pivot", "kettlebell", "microwave")} == {"tiny4"}
     # tiny4r is shipped beside tiny4 but is the default for no task (its card says why): a card
     # without a `tasks` row names nothing, so tiny4 keeps every task it had.
-    tiny4r = next(m for m in shipped_models() if m.name == "tiny4r")
-    assert tiny4r.tasks == () and shipped_model_for({"wipe"}).name == "tiny"
+    for name in ("tiny4r", "tiny4r2"):
+        assert next(m for m in shipped_models() if m.name == name).tasks == ()
+    assert shipped_model_for({"wipe"}).name == "tiny"
     for tasks, named in (({"juggling"}, "no shipped model is trained on task 'juggling'"),
                          ({"wipe", "kettlebell"}, "several tasks (kettlebell, wipe)"),
                          (set(), "names no task")):
@@ -335,19 +336,23 @@ def test_the_shipped_cards_name_their_tasks():
 
 
 
-def test_the_rearranged_replay_model_loads_and_its_card_names_how_it_was_made():
+@pytest.mark.parametrize("name, step, needed", [
+    ("tiny4r", 12000, ("sim replay --rearranged", "--resume", "--rearrange-version 1")),
+    ("tiny4r2", 1000, ("--rearrange-version 2", "--ema-decay 0.999", "runs/model/s15e/model_1000.pt")),
+])
+def test_the_rearranged_replay_models_load_and_their_cards_name_how_they_were_made(name, step, needed):
     from hw_core.model.world_model import load_world_model
     from tests.rig import REPO
 
-    path = REPO / "models" / "tiny4r" / "model.pt"
+    path = REPO / "models" / name / "model.pt"
     model = load_world_model(path)
-    assert model.cfg.name == "tiny" and model.has_torque_head and model.step == 12000
+    assert model.cfg.name == "tiny" and model.has_torque_head and model.step == step
     assert model.cfg.dynamics.torque_reads_action and not model.cfg.dynamics.torque_reads_command_features
     assert path.stat().st_size < 5_000_000
     card = (path.parent / "README.md").read_text()
-    for needed in ("sim replay --rearranged", "hapticworld train dynamics", "--resume", "hapticworld eval probe",
-                   model.data_fingerprint[:12], "Test set"):
-        assert needed in card, f"the tiny4r card does not mention {needed!r}"
+    for needed in (*needed, "hapticworld train dynamics", "hapticworld eval probe", model.data_fingerprint[:12],
+                   "Test set"):
+        assert needed in card, f"the {name} card does not mention {needed!r}"
 
 def test_eval_reports_arm_joints_whole_episodes_contact_torque_and_the_trunk_ablation(workspace, trained_model,
                                                                                      tmp_path, capsys):
