@@ -501,6 +501,9 @@ def test_a_weight_average_is_what_model_pt_holds_and_a_resumed_run_goes_on_avera
     assert not all(torch.equal(trained["state_dict"][n], t) for n, t in average["average"].items())
     start = read_checkpoint(trained_model)["state_dict"]   # and it has moved from where it started
     assert not all(torch.equal(start[n], t) for n, t in average["average"].items())
+    from hw_core.model.world_model import load_world_model   # the checkpoint loads as the model it makes
+    loaded = load_world_model(out / "dynamics.pt").state_dict()
+    assert all(torch.equal(loaded[n], t) for n, t in average["average"].items())
     assert run(["train", "dynamics", *common, "--resume", str(out / "dynamics.pt"), "--steps", "5"]) == 0
     resumed = read_checkpoint(out / "dynamics.pt")
     assert resumed["weight_average"]["updates"] == 5 and resumed["config"]["train_dynamics"]["ema_decay"] == 0.9
@@ -514,3 +517,6 @@ def test_a_weight_average_is_what_model_pt_holds_and_a_resumed_run_goes_on_avera
     assert run(["train", "autoencoder", "--data", str(data), "--out", str(root / "ae_avg"), "--cache-dir", str(cache),
                 "--config", str(workspace[2]), "--steps", "1", "--ema-decay", "0.9"]) == 2
     assert "--ema-decay" in capsys.readouterr().err
+    assert run(["train", "head", "--data", str(data), "--init", str(trained_model), "--out", str(root / "head_avg"),
+                "--ema-decay", "0.9"]) == 2
+    assert "train dynamics" in capsys.readouterr().err

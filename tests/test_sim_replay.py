@@ -114,6 +114,11 @@ def test_without_objects_the_arm_starts_where_the_same_seed_starts_it_among_them
             assert "eraser" in held   # the held tool stays
 
 
+# The first object's position in seed 5's version-1 rearranged scene (m), as tiny4r's data has it.
+VERSION_1_SEED_5 = {"wipe": (0.607711, -0.226271, 0.326), "box_pivot": (0.616567, -0.523136, 0.349998),
+                    "kettlebell": (0.309836, -0.39224, 0.319998), "microwave": (0.463661, -0.114239, 0.32)}
+
+
 @pytest.mark.parametrize("task", ["wipe", "box_pivot", "kettlebell", "microwave"])
 def test_rearranged_the_arm_starts_as_the_seed_starts_it_and_the_objects_lie_elsewhere(task):
     """Version 1 (models/tiny4r's data): everything the play aims at moved out of its way."""
@@ -138,6 +143,9 @@ def test_rearranged_the_arm_starts_as_the_seed_starts_it_and_the_objects_lie_els
             spots = lambda s: sorted(map(tuple, np.round(np.array(s.object_state["poses"]).reshape(-1, 7)[:, :2], 6)))  # noqa: E731
             assert spots(a) == spots(b)
         assert moved.reset(5).object_state["poses"] == moved.reset(5).object_state["poses"]  # from the seed
+        # version 1 stays what models/tiny4r was trained on (checked then against its replays, bit for bit)
+        first_object = np.array(moved.reset(5).object_state["poses"][:3])
+        assert np.allclose(first_object, VERSION_1_SEED_5[task], atol=1e-6)
 
 
 def test_rearranged_version_2_puts_boxes_beside_the_path_and_holds_doors_open_where_the_closed_door_stood():
@@ -204,7 +212,7 @@ def test_a_door_held_open_lets_go_once_the_gripper_holds_the_handle_and_the_pull
     (closed, held_closed), (opened, held) = door(path), door(replay.path)
     assert held.any() and held_closed.any()
     first = int(np.argmax(held))   # (the latch may let go a tick before a step's end finds the grip)
-    assert np.ptp(opened[:first - 1]) < 1e-6 and opened[0] > 5.0        # held open until the grasp …
+    assert first >= 10 and np.ptp(opened[:first - 1]) < 1e-6 and opened[0] > 5.0        # held open until the grasp …
     assert opened.max() > closed.max() + 5.0                             # … then pulled further open than closed
     # the same pull from further open: the spring, wound further, costs more torque
     assert replay.torque_difference_max_nm > 0.5
@@ -263,4 +271,4 @@ def test_a_probe_episode_is_not_replayed_and_a_folder_is_checked_before_any_is_w
         pass
     assert main(["sim", "replay", str(episode), str(empty), "--out", str(out)]) == 2
     assert not (out / episode.name).exists()
-    assert "no /follower/cmd topic" in capsys.readouterr().err
+    assert "no /follower/cmd messages" in capsys.readouterr().err

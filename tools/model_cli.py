@@ -55,6 +55,8 @@ def cmd_train_head(args) -> int:
     if args.init is None or args.out is None:
         return _error("train head fits the torque head of a trained model on its own rollouts: give the model "
                       "with --init M and where the fitted one goes with --out DIR")
+    if args.ema_decay is not None:
+        return _error("--ema-decay is for `train dynamics`; `train head` fits the head alone, without a weight average")
     try:
         fit_head_on_rollouts(args.init, args.data, args.out, episodes=args.episodes, segment=args.segment,
                              steps=args.steps or 3000, batch_size=args.batch_size or 256, lr=args.lr or 3e-4,
@@ -135,8 +137,9 @@ def register(sub) -> None:
                             "(default 0.5)")
     train.add_argument("--ema-decay", type=float, metavar="D",
                        help="dynamics: keep an exponential moving average of the weights with this decay "
-                            "(e.g. 0.999, ~1 000 steps) and write it as model.pt (default 0: the weights as "
-                            "trained; a resumed run keeps its own unless given)")
+                            "and write it as model.pt (default 0: the weights as trained; a resumed run keeps "
+                            "its own unless given). The decay ramps up as min(D, (1+n)/(10+n)) over the first "
+                            "updates n: ~0.99 (the last ~100 steps) at 1 000, D=0.999 only after ~9 000")
     train.add_argument("--episodes", type=int, default=240, metavar="N",
                        help="head: training episodes rolled out (spread over the folder; default 240)")
     train.add_argument("--segment", type=int, default=50, metavar="N",

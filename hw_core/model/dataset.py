@@ -100,6 +100,9 @@ def episode_digests(data_dir: Path | str, names: list[str] | None = None) -> dic
     return {name: episode_digest(paths[name]) for name in (names if names is not None else paths)}
 
 
+VALIDATION_SPLIT = "by file name"   # what training checkpoints record (the rule before 2026-12-24: by path)
+
+
 def _split_hash(name: str) -> str:
     """What decides an episode's side: its file name without the folder, so the copies of one
     episode (a play episode and its replays, `sim replay` keeps the file name) fall together."""

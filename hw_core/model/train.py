@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from torch.nn.parallel import DistributedDataParallel
 
 from hw_core.model.config import DynamicsConfig, ModelConfig, ModelConfigError, TrainConfig
-from hw_core.model.dataset import PlayDataset, episode_digests, frames_to_tensor_layout
+from hw_core.model.dataset import VALIDATION_SPLIT, PlayDataset, episode_digests, frames_to_tensor_layout
 from hw_core.model.dynamics import command_features
 from hw_core.model.progress import ProgressBar, plot_learning_curves
 from hw_core.model.rollout import newest_frame_of_window
@@ -46,7 +46,7 @@ from hw_core.model.schedule import NoiseSchedule
 from hw_core.model.seeds import held_out_names
 from hw_core.model.weight_average import WeightAverage
 from hw_core.model.world_model import (
-    ModelFileError, WorldModel, model_payload, read_checkpoint, save_world_model,
+    ModelFileError, WorldModel, model_payload, model_weights, read_checkpoint, save_world_model,
 )
 
 STAGES = ("autoencoder", "dynamics")
@@ -311,7 +311,10 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
             group["lr"] = train_cfg.lr * lr_factor(scheduler.last_epoch)
         if average is not None:
             if "weight_average" in resume_payload:
-                average.load_state_dict(resume_payload["weight_average"])
+                try:
+                    average.load_state_dict(resume_payload["weight_average"])
+                except ValueError as exc:
+                    raise TrainingError(f"--resume: {exc}; resume with --ema-decay 0 to go on without it") from None
             elif ctx.is_main:
                 log("note: the resumed checkpoint keeps no weight average; it starts from its weights")
     val_batches = batches.val_batches(train_cfg.val_batches) if train_cfg.val_every else []
@@ -403,7 +406,9 @@ def save_checkpoint(model: WorldModel, stage: str, optimizer, scheduler, step: i
     """stage.pt: the weights as trained, with what resuming needs (the weight average too);
     for the dynamics also model.pt and model_<step>.pt: the model to use (the average, if kept)."""
     model.step = step
-    extra = {"weight_average": average.state_dict()} if average is not None else {}
+    extra = {"validation_split": VALIDATION_SPLIT}
+    if average is not None:
+        extra["weight_average"] = average.state_dict()
     path = save_world_model(model, out_dir / f"{stage}.pt", stage=stage,
                             optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
                             history=history, train_config=dataclasses.asdict(train_cfg), **extra)
@@ -529,7 +534,7 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
         # How the run's model is made, not a shape: any dynamics run may set it, a resumed one too.
         if stage != "dynamics" or not 0.0 <= ema_decay < 1.0:
             raise TrainingError(f"--ema-decay {ema_decay}: the decay in [0, 1) of a `train dynamics` run's weight "
-                                f"average (0: none; 0.999 averages over ~1 000 steps)")
+                                f"average (0: none; e.g. 0.999, reached after ~9 000 steps of its ramp)")
         cfg = dataclasses.replace(cfg, train_dynamics=dataclasses.replace(cfg.train_dynamics, ema_decay=ema_decay))
     ae_payload = ae_path = None
     if stage == "dynamics" and resume_payload is None and init_payload is None:
@@ -566,12 +571,16 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
     model = WorldModel(cfg)
     if resume_payload is not None:
         model.load_state_dict(resume_payload["state_dict"])
+        if resume_payload.get("validation_split", "by path") != VALIDATION_SPLIT and ctx.is_main:
+            log(f"warning: {resume} split its validation episodes {resume_payload.get('validation_split', 'by path')}; "
+                f"this run splits them {VALIDATION_SPLIT}, so some of its former validation episodes train "
+                f"from here on and its validation curve may jump")
         if resume_payload.get("data_fingerprint") != dataset.fingerprint and ctx.is_main:
             log(f"warning: {resume} was trained on other data (fingerprint "
                 f"{resume_payload.get('data_fingerprint', '?')[:12]}, this data {dataset.fingerprint[:12]})")
     elif init_payload is not None:
         # Weights and normalisation of the model; a fresh optimiser, warm-up and step count.
-        state = init_payload["state_dict"]
+        state = model_weights(init_payload)   # the model's weights (a checkpoint's average, if it keeps one)
         if new_head or not cfg.dynamics.torque_head:
             state = {k: v for k, v in state.items() if not k.startswith("dynamics.torque_head.")}
         missing, unexpected = model.load_state_dict(state, strict=False)

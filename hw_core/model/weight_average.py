@@ -12,7 +12,9 @@ average) so a resumed run goes on averaging where it stopped.
         save(model)
 
 The decay is ramped up over the first updates, min(decay, (1 + n) / (10 + n)), so an average
-started from fresh weights is not held back by them for thousands of steps.
+started from fresh weights is not held back by them for thousands of steps. The ramp is slow: at
+n updates it is about 1 − 9/n, an average over roughly the last n/9 steps (~110 at 1 000, ~670
+at 6 000), and a decay of 0.999 is reached only after ~9 000.
 """
 
 from __future__ import annotations

@@ -123,9 +123,17 @@ def read_checkpoint(path: Path | str, hint: str = "") -> dict:
     return payload
 
 
+def model_weights(payload: dict) -> dict:
+    """The weights of the model a file holds: a training checkpoint that keeps a weight average
+    (`train dynamics --ema-decay`) holds the model as its average, as its model.pt does; its own
+    `state_dict` is the weights to go on training from (--resume)."""
+    average = payload.get("weight_average")
+    return {**payload["state_dict"], **average["average"]} if average else payload["state_dict"]
+
+
 def world_model_from_payload(payload: dict) -> WorldModel:
     model = WorldModel(ModelConfig.from_dict(payload["config"]))
-    model.load_state_dict(payload["state_dict"])
+    model.load_state_dict(model_weights(payload))
     model.data_fingerprint = payload.get("data_fingerprint", "")
     model.training_episodes = list(payload.get("training_episodes", []))
     model.step = int(payload.get("step", 0))

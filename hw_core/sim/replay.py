@@ -90,9 +90,10 @@ def check_replayable(path: Path | str, meta: dict | None = None) -> dict:
             raise ReplayError(str(exc)) from None
         meta = episode.metadata
         check_replayable(path, meta)
-        missing = [t for t in (COMMAND_TOPIC, STATE_TOPIC) if t not in episode.topics()]
+        topics = episode.topics()
+        missing = [t for t in (COMMAND_TOPIC, STATE_TOPIC) if t not in topics or not topics[t].count]
         if missing:
-            raise ReplayError(f"{path}: no {missing[0]} topic to replay")
+            raise ReplayError(f"{path}: no {missing[0]} messages to replay")
         return meta
     if meta.get("probe"):
         raise ReplayError(f"{path}: a probe episode ({meta['probe']}, variant {meta.get('probe_variant')}); its "
@@ -192,10 +193,11 @@ def replay_commands(world: SimWorld, seed: int, commands: np.ndarray, path: Path
 
 
 def replay_episode(episode: Path | str | RecordedEpisode, out_path: Path | str, mode: str = FREE_MOTION, *,
-                   world: SimWorld | None = None, rearrange_version: int = REARRANGE_VERSION) -> ReplaySummary:
+                   world: SimWorld | None = None, rearrange_version: int | None = None) -> ReplaySummary:
     """Replay one episode (a file, or one read_recorded has read already) in the scene of `mode`
-    (one of MODES; rearranged as `rearrange_version`) into `out_path` (a new file). `world`: a
-    SimWorld of the episode's task and mode to reuse (one is built otherwise)."""
+    (one of MODES; rearranged as `rearrange_version`: by default the given world's, or
+    REARRANGE_VERSION) into `out_path` (a new file). `world`: a SimWorld of the episode's task
+    and mode to reuse (one is built otherwise)."""
     if mode not in MODES:
         raise ReplayError(f"replay mode {mode!r}: one of {', '.join(MODES)}")
     began = time.perf_counter()
@@ -204,6 +206,8 @@ def replay_episode(episode: Path | str | RecordedEpisode, out_path: Path | str, 
     if out_path.exists():
         raise ReplayError(f"{out_path} exists (episodes are never overwritten; choose another --out)")
     own = world is None
+    if rearrange_version is None:
+        rearrange_version = world.rearrange_version if world is not None else REARRANGE_VERSION
     world = world or world_for(recorded, mode, rearrange_version)
     if world.task.name != recorded.task or world_mode(world) != mode:
         raise ReplayError(f"the world given is a {world.task.name} scene ({world_mode(world)}), the replay a "
