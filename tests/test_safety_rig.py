@@ -167,9 +167,11 @@ def test_supervisor_death_fades_feedback_then_ramps_gravity_out_on_the_wire(tmp_
         assert watch.wait_mode({"RUN"}, 60), stop_and_report(proc, rig)
         assert leader.wait(lambda s: pressing_into_the_wall(leader, s), 60), stop(proc)
         leader_pid = child_pid(rig, "leader")
+        # Timed before the kill: the supervisor dies no earlier. Timed after the wait, a loaded
+        # machine's slow wait made the leader's 0.7 s of fade and ramp look shorter than it was.
+        killed_s = time.time()
         proc.kill()                                   # the supervisor dies (SIGKILL)
         proc.wait(10)
-        killed_s = time.time()
         assert wait_for(lambda: not os.path.exists(f"/proc/{leader_pid}"), 15), "arm_can did not exit"
     finally:
         watch.close()
