@@ -48,7 +48,7 @@ from hw_core.sim.episodes import (
 )
 from hw_core.sim.follower import SimWorld
 from hw_core.sim.tasks import TASK_NAMES
-from hw_core.sim.tasks.base import REARRANGE_VERSION, REARRANGE_VERSIONS
+from hw_core.sim.tasks.base import REARRANGE_VERSION
 
 FREE_MOTION = "free_motion"
 WITH_OBJECTS = "with_objects"
@@ -78,23 +78,17 @@ class RecordedEpisode:
     original_file: str = ""     # the original episode's file name
 
 
-def check_replayable(path: Path | str, meta: dict | None = None) -> dict:
-    """The metadata of an episode that can be replayed (a simulated one, not a probe's, with the
-    topics a replay reads); ReplayError naming the file and why otherwise. Reads only the file's
-    summary (none of it when `meta` is given: then the caller checks the topics)."""
+def check_replayable(path: Path | str, episode=None) -> dict:
+    """The metadata of an episode that can be replayed (a simulated one, not a probe's, with
+    messages on the topics a replay reads); ReplayError naming the file and why otherwise.
+    Reads only the file's summary (`episode`: the file read already)."""
     path = Path(path)
-    if meta is None:
+    if episode is None:
         try:
             episode = read_episode(path)
         except EpisodeReadError as exc:
             raise ReplayError(str(exc)) from None
-        meta = episode.metadata
-        check_replayable(path, meta)
-        topics = episode.topics()
-        missing = [t for t in (COMMAND_TOPIC, STATE_TOPIC) if t not in topics or not topics[t].count]
-        if missing:
-            raise ReplayError(f"{path}: no {missing[0]} messages to replay")
-        return meta
+    meta = episode.metadata
     if meta.get("probe"):
         raise ReplayError(f"{path}: a probe episode ({meta['probe']}, variant {meta.get('probe_variant')}); its "
                           f"scene is arranged by the probe, not made by its seed (`hapticworld eval probe` "
@@ -103,6 +97,10 @@ def check_replayable(path: Path | str, meta: dict | None = None) -> dict:
         raise ReplayError(f"{path}: not a simulated episode (its metadata has source "
                           f"{meta.get('source')!r}, task {meta.get('task')!r}, seed {meta.get('seed')!r}); "
                           f"only `hapticworld sim play` episodes can be replayed")
+    topics = episode.topics()
+    missing = [t for t in (COMMAND_TOPIC, STATE_TOPIC) if t not in topics or not topics[t].count]
+    if missing:
+        raise ReplayError(f"{path}: no {missing[0]} messages to replay")
     return meta
 
 
@@ -112,11 +110,8 @@ def read_recorded(path: Path | str) -> RecordedEpisode:
     path = Path(path)
     try:
         episode = read_episode(path)
-        meta = check_replayable(path, episode.metadata)
+        meta = check_replayable(path, episode)
         topics = episode.topics()
-        for topic in (COMMAND_TOPIC, STATE_TOPIC):
-            if topic not in topics:
-                raise ReplayError(f"{path}: no {topic} topic to replay")
         commands = np.array([body["q"] for _, body in episode.messages(COMMAND_TOPIC)], dtype=float)
         torques = np.array([body["tau"] for _, body in episode.messages(STATE_TOPIC)], dtype=float)
         contact = (np.array([bool(body["contact"]) for _, body in episode.messages("/sim/object_state")])
@@ -144,8 +139,6 @@ def world_for(recorded: RecordedEpisode, mode: str, rearrange_version: int = REA
     (`rearrange_version`: which rearranged scenes, for REARRANGED)."""
     if mode not in MODES:
         raise ReplayError(f"replay mode {mode!r}: one of {', '.join(MODES)}")
-    if rearrange_version not in REARRANGE_VERSIONS:
-        raise ReplayError(f"rearrange version {rearrange_version}: one of {', '.join(map(str, REARRANGE_VERSIONS))}")
     s = recorded.settings
     return SimWorld(recorded.task, image_sizes=tuple(s.get("image_sizes", (128, 64))),
                     gravity_feedforward=bool(s.get("gravity_feedforward", True)),
