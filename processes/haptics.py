@@ -61,6 +61,7 @@ def main(argv=None) -> int:
             rt.log.warning("[haptics] realtime_priority: %s", refused)
         mode, feedback_enabled, status_at = "STARTING", False, -np.inf
         last, refusal_logged_at = mono_s(), -np.inf
+        told_no_torque = False
         for cycle in rt.loop(h.rate_hz):
             now = mono_s()
             dt, last = now - last, now
@@ -77,6 +78,14 @@ def main(argv=None) -> int:
                     gate.on_tick(tick.step)
                 for p in predictions.drain():
                     refused = gate.accept(p.step, p.header.stamp_ns, stamp_ns())
+                    if not refused and not p.torque_predicted:
+                        # A vision-only model: nothing to feel (its zeros are not a torque;
+                        # rendered, −(0 − g) would push the leader by its own gravity).
+                        if not told_no_torque:
+                            rt.log.info("the world predicts no torque (%s, a vision-only model): "
+                                        "nothing is rendered", p.model_id)
+                            told_no_torque = True
+                        continue
                     if refused:
                         if now - refusal_logged_at >= 1.0:  # a flood of them must not flood the log
                             refusal_logged_at = now

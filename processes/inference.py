@@ -70,7 +70,9 @@ def main(argv=None) -> int:
                     used = action if out.action is None else out.action
                     prediction = Prediction(
                         step=tick.step, frame_format=out.frame_format, width=out.width,
-                        height=out.height, frame=out.frame, tau_hat=out.tau, action=used,
+                        height=out.height, frame=out.frame, action=used,
+                        tau_hat=np.zeros(N_JOINTS) if out.tau is None else out.tau,
+                        torque_predicted=out.tau is not None,
                         action_stamp_ns=action_stamp_ns, latency_ms=(mono_s() - t0) * 1000.0,
                         predictor=predictor.name, model_id=predictor.model_id, reset_stamp_ns=reset_stamp_ns)
             except Exception as exc:  # noqa: BLE001 - whatever a predictor does, the process stays up

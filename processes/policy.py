@@ -77,6 +77,7 @@ def main(argv=None) -> int:
         frame = q = tau = None
         obs_step = -1                      # the world step of the newest observation (predictions)
         follower_q = None
+        refused_no_torque = False          # a torque-reading policy in a world that predicts none
         pending = None                     # the Tick waiting for its command
         driving = False
         sent = late = stale = bad = 0
@@ -92,7 +93,13 @@ def main(argv=None) -> int:
             try:
                 if source == "prediction":
                     pred = predictions.latest()
-                    if pred is not None:
+                    if pred is not None and not (pred.torque_predicted or runner.cfg.image_only):
+                        if not refused_no_torque:
+                            rt.set_health("error", f"the world predicts no torque ({pred.model_id}, a vision-only "
+                                                   f"model) and {runner.name} reads torques: run an image-only policy")
+                            rt.log.error("the world predicts no torque: %s does not drive", runner.name)
+                            refused_no_torque = True
+                    elif pred is not None:  # an image-only policy reads no torque: the zeros are not read
                         frame, q, tau, obs_step = (decode_image(pred.frame), np.array(pred.action),
                                                    np.array(pred.tau_hat), pred.step)
                 else:

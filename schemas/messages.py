@@ -88,9 +88,13 @@ class Tick(Message):
     period_ns: Annotated[int, Int(1, 10**10)]
 
 
-@message("hw.Prediction", 2)
+@message("hw.Prediction", 3)
 class Prediction(Message):
-    """One world-model step: the next frame and the 8 joint torques, from one forward pass."""
+    """One world-model step: the next frame and the 8 joint torques, from one forward pass.
+
+    `torque_predicted` is false where the predictor predicts no torque (a vision-only world
+    model): `tau_hat` is then zeros that stand for nothing, and no consumer may read it as a
+    torque (haptics renders nothing, a demonstration records NaN)."""
 
     step: Annotated[int, Int(0, MAX_U63)]
     frame_format: Annotated[str, Str(8, IMAGE_FORMATS)]
@@ -107,6 +111,7 @@ class Prediction(Message):
     # the predictor was made if none has since (0: unknown): a prediction made before the latest
     # reset of the episode it is logged in is stale, in flight from before (demos drop it).
     reset_stamp_ns: Annotated[int, Int(0, MAX_U63)] = 0
+    torque_predicted: Annotated[bool, Bool()] = True
 
 
 @message("hw.SystemStatus", 2)

@@ -100,6 +100,31 @@ def test_in_physics_the_rig_steps_the_seeds_own_scene_at_the_models_frame_size(t
         rig_overrides(context, HOME, True, "tcp/127.0.0.1:7561", world="mars")
 
 
+def test_another_world_model_reaches_the_rig_and_is_a_condition_of_its_own(tmp_path, capsys):
+    """`demos collect --model` (e.g. a vision-only model): the rig's inference runs it, and its
+    episodes are counted apart from those of the config's model; it is refused in physics."""
+    from tools.cli import main
+
+    context, model = tmp_path / "ctx.mcap", tmp_path / "vision_only.pt"
+    context.write_bytes(b"")
+    model.write_bytes(b"")
+    overrides = rig_overrides(context, HOME, False, "tcp/127.0.0.1:7561", task="microwave", model=model)
+    args = set_arguments(overrides)
+    assert parse_overrides([args[i + 1] for i in range(0, len(args), 2)]) == overrides
+    assert load_task(COLLECT_CONFIGS["microwave"], overrides).inference.learned.model == str(model)
+    with pytest.raises(CollectError, match="learned world"):
+        rig_overrides(context, HOME, False, "tcp/127.0.0.1:7561", world="physics", model=model)
+    attempts = [Attempt(seed=1, feedback="off", episode="a", success=True, episode_s=15.0, wall_s=30.0),
+                Attempt(seed=1, feedback="off", episode="v", model=str(model), episode_s=15.0, wall_s=30.0)]
+    assert set(summarize(attempts)) == {"off", f"off ({model})"}
+    for extra, message in ((["--world", "physics"], "--world physics has none"),
+                           ([], "no such file")):
+        assert main(["demos", "collect", "--task", "microwave", "--feedback", "off", "--episodes", "1",
+                     "--out", str(tmp_path / "out"), "--model", str(tmp_path / "missing.pt")] + extra) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_physics_demonstrations_are_a_condition_of_their_own():
     attempts = [Attempt(seed=1, feedback="on", episode="a", success=True, episode_s=15.0, wall_s=30.0),
                 Attempt(seed=1, feedback="on", episode="p", world="physics", success=True, episode_s=15.0,

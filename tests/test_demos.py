@@ -124,6 +124,25 @@ def test_predictions_made_before_the_episode_reset_the_predictor_are_left_out(tm
     assert d.step.tolist() == [1, 2, 4, 6]
 
 
+def test_a_vision_only_models_steps_have_no_torque(tmp_path):
+    """Predictions that say no torque was predicted (a vision-only model) give NaN, not their
+    placeholder zeros; an earlier recording (no such field) is read as predicted."""
+    records = []
+    for k in range(3):
+        t = T0 + k * 100 * MS
+        records.append((t, Prediction(
+            step=k, frame_format="jpeg", width=8, height=8, frame=encode_jpeg(np.zeros((8, 8, 3), np.uint8), 8, 8, 90),
+            tau_hat=[0.0] * 8, action=[0.0] * 8, latency_ms=1.0, predictor="learned", model_id="plain",
+            torque_predicted=k == 0, header=Header(source="inference", stamp_ns=t))))
+    path = tmp_path / "vision_only.mcap"
+    with EpisodeWriter(path, {"task": "synthetic", "episode": "vision_only"}) as writer:
+        for t, msg in records:
+            for record in log_records("/world/prediction", msg):
+                writer.write(record, log_time_ns=t, publish_time_ns=t)
+    d = read_demonstration(path)
+    assert d.tau_hat[0].tolist() == [0.0] * 8 and np.isnan(d.tau_hat[1:]).all()
+
+
 def test_a_recorded_episode_becomes_one_row_per_world_step(tmp_path):
     pattern = write_synthetic_episode(tmp_path / "synthetic.mcap")
     d = read_demonstration(tmp_path / "synthetic.mcap")

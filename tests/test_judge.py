@@ -203,6 +203,23 @@ def test_eval_policy_learned_runs_trials_inside_the_model(trained, micro_model, 
     assert replayed == [(trial_seed(4, 0), 6)]
 
 
+def test_inside_a_vision_only_model_only_an_image_only_policy_is_evaluated(trained, tmp_path):
+    """A vision-only model predicts no torque: an image-only policy runs inside it, one that reads
+    torques is refused by name (it would read placeholder zeros)."""
+    torch.manual_seed(0)
+    plain = save_world_model(fill_zero_branches(WorldModel(micro_config(torque_head=False))), tmp_path / "plain.pt")
+    reads = ACTPolicy(tiny_policy())
+    image_only = ACTPolicy(tiny_policy(image_only=True))
+    for p in (reads, image_only):
+        p.set_normalisation(np.zeros(8), np.full(8, 0.2), np.zeros(8), np.full(8, 2.0))
+    with pytest.raises(PolicyEvalError, match="vision-only world model .* reads torques"):
+        next(evaluate_policy(save_checkpoint(tmp_path / "reads.pt", reads, step=1), "wipe", world="learned",
+                             trials=1, seed=4, max_steps=2, model=plain, judge=trained))
+    (result,) = evaluate_policy(save_checkpoint(tmp_path / "image_only.pt", image_only, step=1), "wipe",
+                                world="learned", trials=1, seed=4, max_steps=2, model=plain, judge=trained)
+    assert result.world == "learned" and (result.steps == 2 or result.success)
+
+
 def test_eval_policy_learned_cli_prints_one_line_per_trial(trained, micro_model, policy_file):
     out = subprocess.run([sys.executable, "-m", "tools.cli", "eval", "policy", "--policy", str(policy_file),
                           "--world", "learned", "--task", "wipe", "--trials", "2", "--seed", "4", "--max-steps", "2",

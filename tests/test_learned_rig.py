@@ -101,6 +101,40 @@ def test_learned_predictor_runs_the_rig_at_10_hz_with_torque_felt(tmp_path, tiny
     assert max(extra) > 0.3, max(extra)
 
 
+def test_a_vision_only_model_in_the_rig_renders_nothing(tmp_path):
+    """A vision-only model predicts frames and no torque: its predictions say so, and the leader
+    feels nothing with feedback on (rendering its placeholder zeros as a torque would push the
+    leader by gain · g(q), up to the clamps)."""
+    import dataclasses
+
+    cfg = tiny()
+    model = build_benchmark_model(dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics,
+                                                                                        torque_head=False)), seed=3)
+    path = save_world_model(model, tmp_path / "vision_only.pt")
+    rig = make_rig(tmp_path, RIG.format(model=path), "vision_only")
+    proc = start_rig(rig, duration=20)
+    output = proc.communicate(timeout=180)[0]
+    assert proc.returncode == 0, output
+    (episode,) = sorted(rig["out"].glob("*.mcap"))
+    ep = read_episode(episode)
+    statuses = [body for _, body in ep.messages("/supervisor/status")]
+    run = [s for s in statuses if s["mode"] == "RUN"]
+    assert run and all(s["feedback_enabled"] for s in run), output
+    predictions = [body for _, body in ep.messages("/world/prediction") if body["step"] >= run[0]["step"]]
+    assert len(predictions) >= 10, output
+    assert not any(p["torque_predicted"] for p in predictions)
+    # Once the leader's enable ramp (0.5 s) is over, its commanded torque is its own gravity
+    # compensation alone: nothing rendered.
+    robot = RobotModel.load("body")
+    enabled = [(t, body) for t, body in ep.messages("/leader/state") if body["enabled"]]
+    states = [body for t, body in enabled if t >= enabled[0][0] + 1e9]
+    assert len(states) >= 20, output
+    extra = [np.abs(np.array(s["tau_cmd"]) - robot.gravity(np.array(s["q"]))).max() for s in states]
+    assert max(extra) < 0.05, max(extra)
+    torque_cmds = np.array([body["tau"] for _, body in ep.messages("/leader/torque_cmd")])
+    assert len(torque_cmds) and np.abs(torque_cmds).max() == 0.0
+
+
 # ----------------------------------------------------------------------------- the shipped model
 SHIPPED = REPO / "models" / "tiny" / "model.pt"
 

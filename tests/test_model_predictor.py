@@ -62,10 +62,12 @@ def test_live_frame_context_and_bad_commands(model_file):
     assert predictor.rejected_actions == 2
 
 
-def test_vision_only_model_gives_zero_torque(tmp_path):
+def test_vision_only_model_predicts_no_torque(tmp_path):
+    """No torque, not zeros: zeros would be read as a torque (haptics would render −(0 − g))."""
     model = WorldModel(micro_config(torque_head=False))
     predictor = LearnedPredictor(save_world_model(model, tmp_path / "plain.pt"))
-    np.testing.assert_array_equal(predictor.step(np.zeros(8)).tau, np.zeros(8))
+    out = predictor.step(np.zeros(8))
+    assert out.tau is None and out.frame
 
 
 def test_clear_errors(tmp_path, model_file):
@@ -118,7 +120,7 @@ def test_head_switched_off_is_the_vision_only_variant():
         with torque_head_switched_off(model):
             got = switched.step(a)
         expected = reference.step(a)
-        np.testing.assert_array_equal(got.tau, np.zeros(8))
+        assert got.tau is None and expected.tau is None
         assert got.frame == expected.frame
     assert model.dynamics.torque_head is not None
     assert np.any(LearnedPredictor.from_model(model).step(actions[0]).tau != 0)

@@ -15,7 +15,7 @@ import torch
 from hw_core.policy.act import ACTPolicy, frames_to_input
 from hw_core.policy.checkpoint import PolicyFileError, load_policy, read_checkpoint
 from hw_core.policy.config import PolicyConfig, TrainConfig, tiny
-from hw_core.policy.data import ChunkSamples, PolicyEpisode, load_episodes
+from hw_core.policy.data import ChunkSamples, PolicyDataError, PolicyEpisode, load_episodes
 from hw_core.policy.ensemble import TemporalEnsembler
 from hw_core.policy.latent import kl_divergence
 from hw_core.policy.train import train_policy
@@ -131,6 +131,18 @@ def test_delta_targets_are_offsets_from_q_and_chunk_rad_inverts_them():
     assert not hasattr(absolute, "delta_std")
     with pytest.raises(Exception, match="action_mode"):
         tiny(action_mode="velocity")
+
+
+def test_episodes_without_torque_train_an_image_only_policy_and_are_refused_otherwise():
+    """Demonstrations made inside a vision-only world model have no torque (NaN): an image-only
+    policy does not read it and learns from every step; a torque-conditioned one is told why not."""
+    ep = synthetic_episodes(1, steps=8)[0]
+    ep.tau[:] = np.nan
+    samples = ChunkSamples([ep], chunk=4, reads_torque=False)
+    assert len(samples) == 7 and not samples.tau.any()
+    with pytest.raises(PolicyDataError, match="no torque at any step.*--image-only"):
+        ChunkSamples([ep], chunk=4)
+    assert len(ChunkSamples(synthetic_episodes(1, steps=8), chunk=4)) == 7
 
 
 def test_the_offset_normalisation_is_per_chunk_step_over_real_entries():

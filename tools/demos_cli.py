@@ -63,6 +63,9 @@ def register(subparsers) -> None:
     co.add_argument("--seed", type=int, default=100, metavar="S", help="seeds S, S+1, … (training seeds; default 100)")
     co.add_argument("--out", required=True, type=Path, metavar="DIR", help="the rigs' run directories and collect.jsonl")
     co.add_argument("--judge", type=Path, metavar="FILE", help="the success judge (default: the task's shipped one)")
+    co.add_argument("--model", type=Path, metavar="M.pt",
+                    help="the learned world: this world model instead of the rig config's (e.g. a vision-only "
+                         "one, `train dynamics --no-torque-head`: it predicts no torque, so nothing is felt)")
     co.add_argument("--contexts", type=Path, default=Path("runs/contexts"), metavar="DIR",
                     help="where the seeds' context episodes are made (default runs/contexts)")
     co.add_argument("--hub", default=None, metavar="ENDPOINT", help="the rig's zenoh hub (default tcp/127.0.0.1:7561)")
@@ -211,6 +214,15 @@ def collect_command(args) -> int:
         print(f"hapticworld demos collect: error: seeds {held_out} are development or test seeds "
               f"(hw_core/model/seeds.py): demonstrations are training data; choose another --seed", file=sys.stderr)
         return 2
+    if args.model is not None:
+        if args.world != "learned":
+            print(f"hapticworld demos collect: error: --model is the learned world's model; "
+                  f"--world {args.world} has none", file=sys.stderr)
+            return 2
+        if not args.model.is_file():
+            print(f"hapticworld demos collect: error: --model {args.model}: no such file "
+                  f"(a world model's model.pt, e.g. models/tiny4/model.pt)", file=sys.stderr)
+            return 2
     judge_path = args.judge or shipped_judge_path(args.task)
     if not Path(judge_path).is_file():
         print(f"hapticworld demos collect: error: {missing_judge_message(args.task, judge_path)}", file=sys.stderr)
@@ -229,13 +241,14 @@ def collect_command(args) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     feedback_on = args.feedback == "on"
     log = args.out / "collect.jsonl"
-    print(f"collecting {args.episodes} {args.task} demonstrations in the {args.world} world, feedback {args.feedback}, seeds "
+    print(f"collecting {args.episodes} {args.task} demonstrations in the {args.world} world"
+          f"{f' of {args.model}' if args.model else ''}, feedback {args.feedback}, seeds "
           f"{seeds[0]}…{seeds[-1]}, judge {judge_path}; one line per episode, JSON in {log}", flush=True)
     attempts = []
     for seed in seeds:
         try:
             attempt = dc.collect_episode(args.task, seed, feedback_on, args.out, judge, args.contexts,
-                                         hub=args.hub or dc.DEFAULT_HUB, world=args.world)
+                                         hub=args.hub or dc.DEFAULT_HUB, world=args.world, model=args.model)
         except KeyboardInterrupt:
             print("interrupted: the figures below are of the episodes done", flush=True)
             break

@@ -12,7 +12,8 @@ and stop). It becomes one row per 10 Hz world step k, i.e. per `/world/predictio
 |                  |                 | logged at or before the prediction (`/follower/cmd` if no   |
 |                  |                 | leader, e.g. a policy drove)                                |
 | state            | (n,8) float32   | Prediction.action: the configuration the step was made for  |
-| tau_hat          | (n,8) float32   | Prediction.tau_hat, the predicted torque                    |
+| tau_hat          | (n,8) float32   | Prediction.tau_hat, the predicted torque (NaN: a vision-only|
+|                  |                 | model predicts none)                                        |
 | tau_render       | (n,8) float32   | the last `/leader/torque_cmd` rendering step k (its `step`) |
 | feedback_on      | (n,) bool       | that TorqueCommand's feedback_on (felt by the operator)     |
 | feedback_enabled | (n,) bool       | `/supervisor/status` feedback switch as of the step         |
@@ -240,7 +241,8 @@ def _demonstration(ep: Episode) -> Demonstration:
         rows["frame"].append(image)
         rows["command"].append(commands[i][1]["q"] if i >= 0 else nan)
         rows["state"].append(p["action"])
-        rows["tau_hat"].append(p["tau_hat"])
+        # A vision-only model predicts no torque (Prediction v3; earlier recordings always did).
+        rows["tau_hat"].append(p["tau_hat"] if p.get("torque_predicted", True) else nan)
         rows["tau_render"].append(render["tau"] if render else nan)
         rows["feedback_on"].append(bool(render and render["feedback_on"]))
         rows["feedback_enabled"].append(bool(s >= 0 and statuses[s][1]["feedback_enabled"]))

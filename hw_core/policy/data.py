@@ -167,12 +167,21 @@ class ChunkSamples:
     instruction (N,) int64, the episode's index in `instructions` (0 when there are none).
     """
 
-    def __init__(self, episodes: list[PolicyEpisode], chunk: int, instructions: list[str] = ()):
+    def __init__(self, episodes: list[PolicyEpisode], chunk: int, instructions: list[str] = (),
+                 reads_torque: bool = True):
+        """`reads_torque=False` (an image-only policy): τ is not read, so it is kept as zeros and
+        an episode without torques (recorded inside a vision-only model) is as good as any."""
         frames, q, tau, chunks, pad, told = [], [], [], [], [], []
         for ep in episodes:
             if instructions and ep.instruction not in instructions:
                 raise PolicyDataError(f"{ep.name}: instruction {ep.instruction!r} is not one of the policy's "
                                       f"({', '.join(map(repr, instructions))})")
+            if not reads_torque:
+                ep = replace(ep, tau=np.zeros_like(ep.tau))
+            elif len(ep.tau) and not np.isfinite(ep.tau).any():
+                raise PolicyDataError(f"{ep.name}: no torque at any step (recorded inside a vision-only world "
+                                      f"model?): a torque-conditioned policy cannot learn from it; train an "
+                                      f"image-only policy (--image-only)")
             index = list(instructions).index(ep.instruction) if instructions else 0
             n = len(ep.frames)
             for j in range(n - 1):

@@ -69,17 +69,22 @@ def episode_name(task: str, feedback_on: bool, seed: int, world: str = "learned"
 
 
 def rig_overrides(context: Path, home, feedback_on: bool, hub: str, world: str = "learned",
-                  task: str = "wipe", seed: int = 0, instruction: str = "") -> dict:
+                  task: str = "wipe", seed: int = 0, instruction: str = "", model: Path | None = None) -> dict:
     """The rig config's overrides: the seed's context for the model and the hand, the hand's
     home at the context's pose (the model's world does not jump at the first command), feedback,
-    the hub, what the operator is told (logged with the episode: which kettlebell); in physics,
+    the hub, what the operator is told (logged with the episode: which kettlebell); the world
+    model, where another than the config's is asked for (e.g. a vision-only one); in physics,
     the physics predictor on the seed's scene (the scene the context shows: both reset from the
     seed itself)."""
     if world not in WORLDS:
         raise CollectError(f"world {world!r}: one of {', '.join(WORLDS)}")
+    if model is not None and world != "learned":
+        raise CollectError(f"a world model ({model}) is for the learned world, not {world!r}")
     overrides = {"inference.learned.context_episode": str(context), "leader.hand.scene_episode": str(context),
                  "leader.hand.home": [round(float(v), 6) for v in home], "feedback.enabled": bool(feedback_on),
                  "transport.hub": hub, "task.instruction": instruction}
+    if model is not None:
+        overrides["inference.learned.model"] = str(model)
     if world == "physics":
         overrides |= {"inference.predictor": "physics", "inference.physics.task": task,
                       "inference.physics.seed": int(seed), "inference.physics.image_size": PHYSICS_IMAGE_SIZE}
@@ -166,6 +171,7 @@ class Attempt:
     feedback: str                    # "on" or "off"
     episode: str
     world: str = "learned"           # where it was collected: "learned" (the model) or "physics"
+    model: str = ""                  # the world model, where not the rig config's (`demos collect --model`)
     valid: bool = True               # False: the rig never let the operator try (no RUN, a late start)
     success: bool = False
     end_reason: str = ""
@@ -193,8 +199,11 @@ class Attempt:
 
     @property
     def condition(self) -> str:
-        """The Q2 table's row: the feedback inside the model; "physics on|off" in physics."""
-        return self.feedback if self.world == "learned" else f"{self.world} {self.feedback}"
+        """The Q2 table's row: the feedback inside the model (and which model, where not the
+        rig config's); "physics on|off" in physics."""
+        if self.world != "learned":
+            return f"{self.world} {self.feedback}"
+        return f"{self.feedback} ({self.model})" if self.model else self.feedback
 
     def line(self) -> str:
         verdict = "SUCCESS" if self.success else ("fail" if self.valid else "INVALID")
@@ -377,7 +386,8 @@ def _stop_rig(proc: subprocess.Popen, timeout_s: float = 40.0) -> None:
 
 
 def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, contexts: Path,
-                    hub: str = DEFAULT_HUB, cap_s: float = EPISODE_CAP_S, world: str = "learned") -> Attempt:
+                    hub: str = DEFAULT_HUB, cap_s: float = EPISODE_CAP_S, world: str = "learned",
+                    model: Path | None = None) -> Attempt:
     """One seed's demonstration through the rig (see the module's docstring)."""
     import cv2
 
@@ -389,11 +399,13 @@ def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, c
 
     launched = time.monotonic()
     name = episode_name(task, feedback_on, seed, world)
-    attempt = Attempt(seed=seed, feedback="on" if feedback_on else "off", episode=name, world=world)
+    attempt = Attempt(seed=seed, feedback="on" if feedback_on else "off", episode=name, world=world,
+                      model=str(model) if model is not None else "")
     context = ensure_context(task, seed, contexts)
     start = read_scene_start(context, task)
     home = [float(v) for v in start.home]
-    overrides = rig_overrides(context.resolve(), home, feedback_on, hub, world, task, seed, start.instruction)
+    overrides = rig_overrides(context.resolve(), home, feedback_on, hub, world, task, seed, start.instruction,
+                              None if model is None else Path(model).resolve())
     config = COLLECT_CONFIGS[task]
     cfg = load_task(config, overrides)
     rig_dir = Path(out) / "rigs" / name

@@ -127,6 +127,10 @@ def evaluate_policy(checkpoint, task: str, world: str = "physics", trials: int =
         from hw_core.policy.learned_world import LearnedWorld, run_learned_trial
 
         with LearnedWorld(task, model, judge, device=device) as inside:
+            if not (inside.predicts_torque or runner.cfg.image_only):
+                raise PolicyEvalError(f"{model} is a vision-only world model (it predicts no torque) and "
+                                      f"{checkpoint} reads torques: evaluate an image-only policy inside it, "
+                                      f"or this one inside a model with a torque head")
             runner.lower, runner.upper = inside.lower, inside.upper
             for i in range(trials):
                 yield run_learned_trial(inside, runner, trial_seed(seed, i), trial=i, max_steps=max_steps,

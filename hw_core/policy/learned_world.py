@@ -44,6 +44,7 @@ class LearnedWorld:
 
         model = load_world_model(model_path).to(device)
         self.runner = WorldModelRunner(model)
+        self.predicts_torque = model.has_torque_head    # a vision-only model's observations carry zeros
         self.size = model.cfg.image_size
         self.judge, _ = load_judge(judge_path, device)
         if self.judge.cfg.task != task:

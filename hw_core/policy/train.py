@@ -130,8 +130,8 @@ def train_policy(data_dir: Path | str, out_dir: Path | str, cfg: PolicyConfig | 
             f"(before each episode first moves {train_cfg.idle_start_rad:g} rad)")
     train_eps, val_eps = split_episodes(episodes, train_cfg.val_fraction)
     try:
-        train_set = ChunkSamples(train_eps, cfg.chunk, cfg.instructions)
-        val_set = ChunkSamples(val_eps, cfg.chunk, cfg.instructions)
+        train_set = ChunkSamples(train_eps, cfg.chunk, cfg.instructions, reads_torque=not cfg.image_only)
+        val_set = ChunkSamples(val_eps, cfg.chunk, cfg.instructions, reads_torque=not cfg.image_only)
     except PolicyDataError as exc:
         raise PolicyTrainingError(str(exc)) from None
     if not len(train_set):

@@ -24,7 +24,7 @@ class StepOutput:
     frame_format: str     # "jpeg" or "png"
     width: int
     height: int
-    tau: np.ndarray       # (8,) N·m, joint order joint1..7, gripper
+    tau: np.ndarray | None  # (8,) N·m, joint order joint1..7, gripper; None: no torque predicted (vision-only)
     # The commanded positions the prediction is for, when the predictor does not use the live
     # command (replay: the recorded command, so that haptics subtracts the right gravity).
     action: np.ndarray | None = None

@@ -143,7 +143,5 @@ class LearnedPredictor(Predictor):
         ok, jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if not ok:
             raise PredictorError("JPEG encoding of a predicted frame failed")
-        if tau is None:
-            tau = np.zeros(N_JOINTS)  # a vision-only model predicts no torque: feel nothing
         return StepOutput(frame=jpeg.tobytes(), frame_format="jpeg", width=self.width, height=self.height,
                           tau=tau, action=action.copy())

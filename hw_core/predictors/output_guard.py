@@ -26,8 +26,12 @@ class OutputGuard:
         self.bad_in_a_row = 0
 
     def check_torque(self, tau) -> str:
-        """"" if `tau` may be published, else what is wrong with it (naming the joint)."""
+        """"" if `tau` may be published, else what is wrong with it (naming the joint). None (a
+        vision-only model: no torque predicted) may be: it is published as no torque."""
         bound = TAU.item.hi
+        if tau is None:
+            self.bad_in_a_row = 0
+            return ""
         tau = np.asarray(tau, dtype=float).reshape(-1)
         if tau.shape != (N_JOINTS,):
             return self.bad(f"{tau.size} torques, expected {N_JOINTS}")

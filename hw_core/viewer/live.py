@@ -47,7 +47,7 @@ def prediction_view(p: Prediction) -> dict:
         "frame": f"data:image/{p.frame_format};base64,{frame}",
         "width": p.width,
         "height": p.height,
-        "tau_hat": list(p.tau_hat),
+        "tau_hat": list(p.tau_hat) if p.torque_predicted else None,   # None: a vision-only model
         "latency_ms": p.latency_ms,
         "predictor": p.predictor,
         "model_id": p.model_id,
