@@ -82,6 +82,10 @@ def main(argv=None) -> int:
                         # A vision-only model: nothing to feel (its zeros are not a torque;
                         # rendered, −(0 − g) would push the leader by its own gravity).
                         if not told_no_torque:
+                            # Said where the operator sees it (the status line, the viewer's
+                            # process list): with feedback on they feel nothing, by design.
+                            rt.set_health("warn", f"the world predicts no torque ({p.model_id}, a vision-only "
+                                                  f"model): nothing is rendered")
                             rt.log.info("the world predicts no torque (%s, a vision-only model): "
                                         "nothing is rendered", p.model_id)
                             told_no_torque = True

@@ -65,7 +65,7 @@ def main(argv=None) -> int:
             t0 = mono_s()
             try:
                 out = predictor.step(action)
-                refused = guard.check_torque(out.tau)
+                refused = guard.check_torque(out.tau, predictor.predicts_torque)
                 if not refused:
                     used = action if out.action is None else out.action
                     prediction = Prediction(

@@ -94,6 +94,7 @@ def main(argv=None) -> int:
                 if source == "prediction":
                     pred = predictions.latest()
                     if pred is not None and not (pred.torque_predicted or runner.cfg.image_only):
+                        frame = q = tau = None     # nothing older may drive it either
                         if not refused_no_torque:
                             rt.set_health("error", f"the world predicts no torque ({pred.model_id}, a vision-only "
                                                    f"model) and {runner.name} reads torques: run an image-only policy")

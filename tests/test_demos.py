@@ -141,6 +141,14 @@ def test_a_vision_only_models_steps_have_no_torque(tmp_path):
                 writer.write(record, log_time_ns=t, publish_time_ns=t)
     d = read_demonstration(path)
     assert d.tau_hat[0].tolist() == [0.0] * 8 and np.isnan(d.tau_hat[1:]).all()
+    # A recording from before the field (Prediction v2): its torque was predicted.
+    old = tmp_path / "v2.mcap"
+    with EpisodeWriter(old, {"task": "synthetic", "episode": "v2"}) as writer:
+        for t, msg in records[:1]:
+            for record in log_records("/world/prediction", msg):
+                record.body.pop("torque_predicted", None)     # the prediction's record has it, its frame's not
+                writer.write(record, log_time_ns=t, publish_time_ns=t)
+    assert read_demonstration(old).tau_hat.tolist() == [[0.0] * 8]
 
 
 def test_a_recorded_episode_becomes_one_row_per_world_step(tmp_path):

@@ -67,7 +67,7 @@ def test_vision_only_model_predicts_no_torque(tmp_path):
     model = WorldModel(micro_config(torque_head=False))
     predictor = LearnedPredictor(save_world_model(model, tmp_path / "plain.pt"))
     out = predictor.step(np.zeros(8))
-    assert out.tau is None and out.frame
+    assert out.tau is None and out.frame and not predictor.predicts_torque
 
 
 def test_clear_errors(tmp_path, model_file):

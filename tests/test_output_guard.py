@@ -19,3 +19,11 @@ def test_a_bad_torque_is_refused_naming_the_predictor_and_the_joint():
     assert guard.failing and guard.bad_total == 3
     assert guard.check_torque(np.ones(8)) == "" and not guard.failing   # good again
     assert guard.bad_total == 3
+
+
+def test_no_torque_is_right_only_from_a_predictor_that_predicts_none():
+    """A vision-only model predicts no torque (None); a predictor that should and gives None
+    is a fault, not a quiet end of the feedback."""
+    guard = OutputGuard("learned")
+    assert "no torque" in guard.check_torque(None) and guard.bad_total == 1
+    assert guard.check_torque(None, predicts_torque=False) == "" and guard.bad_in_a_row == 0

@@ -128,6 +128,51 @@ def test_policy_drives_the_rig_at_10_hz_and_stops_on_estop(tmp_path, policy_file
     assert "policy: exited" not in output, output[-3000:]
 
 
+VISION_ONLY_RIG = """
+[rig]
+processes = ["inference", "policy", "logger"]
+[safety]
+startup_grace_s = 90.0
+[inference]
+predictor = "learned"
+[inference.learned]
+model = "{model}"
+[policy]
+checkpoint = "{checkpoint}"
+"""
+
+
+def test_a_policy_that_reads_torque_does_not_drive_a_world_that_predicts_none(tmp_path, policy_file):
+    """Inside a vision-only world model the predictions carry no torque: a torque-conditioned
+    policy would read their placeholder zeros. It sends nothing, and its health says why."""
+    import dataclasses
+
+    from hw_core.bench.model import build_benchmark_model
+    from hw_core.model.config import tiny as tiny_model
+    from hw_core.model.world_model import save_world_model
+
+    cfg = tiny_model()
+    vision_only = build_benchmark_model(dataclasses.replace(cfg, dynamics=dataclasses.replace(
+        cfg.dynamics, torque_head=False)))
+    model = save_world_model(vision_only, tmp_path / "vision_only.pt")
+    rig = make_rig(tmp_path, VISION_ONLY_RIG.format(model=model, checkpoint=policy_file), "policyvis")
+    peer = RigPeer(rig)
+    proc = start_rig(rig)
+    try:
+        def refused():
+            with peer.lock:
+                return next((s for s in peer.statuses if "predicts no torque" in s.reason), None)
+        status = wait_for(refused, 120)
+        assert status is not None, peer.statuses[-1].reason if peer.statuses else "no status"
+        assert status.mode in ("STARTING", "SAFE") and "image-only policy" in status.reason, status.reason
+        with peer.lock:
+            assert peer.predictions and not any(p.torque_predicted for p in peer.predictions)
+            assert peer.commands == []
+    finally:
+        output = stop(proc)
+        peer.close()
+
+
 def test_a_task_says_who_drives(tmp_path):
     base = make_rig(tmp_path, "", "cfg")["config"].read_text()
 

@@ -57,7 +57,9 @@ def _last_at(episode: Episode, topic: str, t_ns: int):
 def _series(episode: Episode, topic: str, field: str) -> tuple[np.ndarray, np.ndarray]:
     if topic not in episode.topics():
         return np.zeros(0), np.zeros((0, len(JOINT_NAMES)))
-    rows = [(t, body[field]) for t, body in episode.messages(topic)]
+    nan = [float("nan")] * len(JOINT_NAMES)
+    # A vision-only model's predictions carry no torque (their zeros are placeholders): a gap.
+    rows = [(t, body[field] if body.get("torque_predicted", True) else nan) for t, body in episode.messages(topic)]
     t = (np.array([r[0] for r in rows], dtype=np.int64) - episode.start_ns) / 1e9
     return t, np.array([r[1] for r in rows], dtype=float)
 

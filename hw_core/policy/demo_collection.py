@@ -203,7 +203,7 @@ class Attempt:
         rig config's); "physics on|off" in physics."""
         if self.world != "learned":
             return f"{self.world} {self.feedback}"
-        return f"{self.feedback} ({self.model})" if self.model else self.feedback
+        return f"{self.feedback} ({os.path.normpath(self.model)})" if self.model else self.feedback
 
     def line(self) -> str:
         verdict = "SUCCESS" if self.success else ("fail" if self.valid else "INVALID")

@@ -33,6 +33,7 @@ class StepOutput:
 class Predictor(ABC):
     name: str = "predictor"
     model_id: str = ""
+    predicts_torque: bool = True    # False: its StepOutput.tau is None (a vision-only world model)
 
     @abstractmethod
     def reset(self) -> None:

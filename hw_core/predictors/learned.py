@@ -87,6 +87,7 @@ class LearnedPredictor(Predictor):
         self.model_id = model_id[:128]
         self.jpeg_quality = int(jpeg_quality)
         self.width = self.height = model.cfg.image_size
+        self.predicts_torque = model.has_torque_head
         self.runner = WorldModelRunner(self.model, bf16=bf16)
         self.rejected_actions = 0  # commands of the wrong shape or not finite (the last good one is kept)
         self._last_action = self.model.initial_actions[-1].cpu().numpy().astype(np.float64)

@@ -25,11 +25,14 @@ class OutputGuard:
         self.bad_total = 0
         self.bad_in_a_row = 0
 
-    def check_torque(self, tau) -> str:
-        """"" if `tau` may be published, else what is wrong with it (naming the joint). None (a
-        vision-only model: no torque predicted) may be: it is published as no torque."""
+    def check_torque(self, tau, predicts_torque: bool = True) -> str:
+        """"" if `tau` may be published, else what is wrong with it (naming the joint). None is
+        right only from a predictor that predicts no torque (a vision-only model), published as
+        no torque; from one that should, it is a fault, not a quiet end of the feedback."""
         bound = TAU.item.hi
         if tau is None:
+            if predicts_torque:
+                return self.bad("no torque, from a predictor that predicts torque")
             self.bad_in_a_row = 0
             return ""
         tau = np.asarray(tau, dtype=float).reshape(-1)
