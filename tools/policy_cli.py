@@ -324,7 +324,7 @@ def build_eval_judge_parser() -> argparse.ArgumentParser:
 TABLE_LABELS = {
     "fb_on": "torque-conditioned, in-model demos with feedback",
     "fb_off": "torque-conditioned, in-model demos without feedback",
-    "image_only": "image-only, demos of the vision-only model",
+    "image_only": "image-only, demos inside the vision-only model tiny4v (all of them; in-model cell inside it)",
     "image_only_fb_off": "image-only, in-model demos without feedback (for the vision-only model's)",
     "physics": "torque-conditioned, demos in physics (upper bound)",
 }

@@ -5,7 +5,7 @@
 #   models/policies/TASK/make.sh vision    # 50 more inside the vision-only models/tiny4v (nothing to feel), and
 #                                          # the image-only policy on them (Q3's third row; ~50 min)
 #   models/policies/TASK/make.sh train     # the four policies, two at a time (~50 min on 2 cores)
-#   models/policies/TASK/make.sh cells     # ship them there, score the eight cells on test seed 1000 (~12 min)
+#   models/policies/TASK/make.sh cells     # ship them there, score each row's two cells on test seed 1000 (~3 min a row)
 #   models/policies/TASK/make.sh tables    # Q3 / Q4 and the plot from the saved cells
 # Demonstrations and training runs go under runs/ (not in git). Each stage logs to runs/logs/.
 set -euo pipefail
@@ -32,8 +32,9 @@ collect)
   "$hw" demos summary $data/on $data/off $data/physics ;;
 vision)
   # Resumable: a seed already in collect.jsonl is not collected again. Trained on every
-  # demonstration (--label any): inside tiny4v the judge passes none of the microwave's
-  # (docs/policies.md, "The vision-only row").
+  # demonstration (--label any): the judge cannot read tiny4v's frames (it passed 4 of the
+  # microwave's 50, whose commands all open the door in physics; docs/policies.md, "The
+  # vision-only row").
   for s in $(seq 100 149); do
     grep -qs "\"seed\": $s," $data/vision_only/collect.jsonl && continue
     "$hw" demos collect --task $task --model models/tiny4v/model.pt --feedback off --episodes 1 --seed "$s" \
@@ -52,6 +53,7 @@ train)
   wait ;;
 cells)
   mkdir -p $here/cells
+  skipped=""
   # run in $runs : file here : configuration (the cells' names) : the learned world's model where
   # not the task's shipped one (the image-only policy of the vision stage: inside the
   # vision-only model its demonstrations were made in). CELLS="image_only" (names) scores only those.
@@ -59,7 +61,7 @@ cells)
              physics:physics:physics image_only:image_only:image_only:models/tiny4v/model.pt; do
     IFS=: read -r run name conf model <<< "$row"
     [ -n "${CELLS:-}" ] && [[ " $CELLS " != *" $conf "* ]] && continue
-    [ -f "$runs/$run/policy.pt" ] || { echo "skipping $conf: no $runs/$run/policy.pt"; continue; }
+    [ -f "$runs/$run/policy.pt" ] || { echo "skipping $conf: no $runs/$run/policy.pt"; skipped="$skipped $conf"; continue; }
     python -c "from hw_core.policy.checkpoint import ship_policy; print(ship_policy('$runs/$run/policy.pt', '$here/$name.pt'))"
     "$hw" eval policy --policy $here/$name.pt --world physics --task $task --trials 20 --seed 1000 --json \
         > $here/cells/$conf.physics.jsonl 2> runs/logs/cell_${task}_$conf.physics.err &
@@ -67,7 +69,8 @@ cells)
         ${model:+--model $model} --full-rollouts --json > $here/cells/$conf.learned.jsonl \
         2> runs/logs/cell_${task}_$conf.learned.err
     wait
-  done ;;
+  done
+  if [ -n "$skipped" ] && [ -z "${CELLS:-}" ]; then echo "not scored (no policy):$skipped" >&2; exit 1; fi ;;
 tables)
   "$hw" eval policy-tables $here/cells --plots $runs/plots
   echo "the plot is $runs/plots/policies_$task.png (this card's policies_$task.png)" ;;
