@@ -60,13 +60,18 @@ def tiny_model_file(tmp_path_factory):
     return save_world_model(model, tmp_path_factory.mktemp("tiny") / "model.pt")
 
 
-def test_learned_predictor_runs_the_rig_at_10_hz_with_torque_felt(tmp_path, tiny_model_file):
-    rig = make_rig(tmp_path, RIG.format(model=tiny_model_file), "learned")
-    proc = start_rig(rig, duration=25)
+def run_rig(tmp_path, model_file, name: str, duration: int):
+    """The rig of RIG inside `model_file` for `duration` s → (its one episode, its output)."""
+    rig = make_rig(tmp_path, RIG.format(model=model_file), name)
+    proc = start_rig(rig, duration=duration)
     output = proc.communicate(timeout=180)[0]
     assert proc.returncode == 0, output
     (path,) = sorted(rig["out"].glob("*.mcap"))
-    ep = read_episode(path)
+    return read_episode(path), output
+
+
+def test_learned_predictor_runs_the_rig_at_10_hz_with_torque_felt(tmp_path, tiny_model_file):
+    ep, output = run_rig(tmp_path, tiny_model_file, "learned", duration=25)
 
     statuses = [body for _, body in ep.messages("/supervisor/status")]
     run = [s for s in statuses if s["mode"] == "RUN"]
@@ -110,13 +115,7 @@ def test_a_vision_only_model_in_the_rig_renders_nothing(tmp_path):
     cfg = tiny()
     model = build_benchmark_model(dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics,
                                                                                         torque_head=False)), seed=3)
-    path = save_world_model(model, tmp_path / "vision_only.pt")
-    rig = make_rig(tmp_path, RIG.format(model=path), "vision_only")
-    proc = start_rig(rig, duration=20)
-    output = proc.communicate(timeout=180)[0]
-    assert proc.returncode == 0, output
-    (episode,) = sorted(rig["out"].glob("*.mcap"))
-    ep = read_episode(episode)
+    ep, output = run_rig(tmp_path, save_world_model(model, tmp_path / "vision_only.pt"), "vision_only", duration=20)
     statuses = [body for _, body in ep.messages("/supervisor/status")]
     run = [s for s in statuses if s["mode"] == "RUN"]
     assert run and all(s["feedback_enabled"] for s in run), output
