@@ -324,7 +324,7 @@ def test_the_shipped_cards_name_their_tasks():
     assert {shipped_model_for({t}).name for t in ("box_pivot", "kettlebell", "microwave")} == {"tiny4"}
     # tiny4r is shipped beside tiny4 but is the default for no task (its card says why): a card
     # without a `tasks` row names nothing, so tiny4 keeps every task it had.
-    for name in ("tiny4r", "tiny4r2"):
+    for name in ("tiny4r", "tiny4r2", "tiny4v"):
         assert next(m for m in shipped_models() if m.name == name).tasks == ()
     assert shipped_model_for({"wipe"}).name == "tiny"
     for tasks, named in (({"juggling"}, "no shipped model is trained on task 'juggling'"),
@@ -353,6 +353,19 @@ def test_the_rearranged_replay_models_load_and_their_cards_name_how_they_were_ma
     for needed in (*needed, "hapticworld train dynamics", "hapticworld eval probe", model.data_fingerprint[:12],
                    "Test set"):
         assert needed in card, f"the {name} card does not mention {needed!r}"
+
+def test_the_vision_only_model_loads_without_a_head_and_its_card_names_how_it_was_made():
+    from hw_core.model.world_model import load_world_model
+    from tests.rig import REPO
+
+    path = REPO / "models" / "tiny4v" / "model.pt"
+    model = load_world_model(path)
+    assert model.cfg.name == "tiny" and not model.has_torque_head and model.step == 3000
+    card = (path.parent / "README.md").read_text()
+    for needed in ("--no-torque-head", "--init models/tiny4/model.pt", "--ema-decay 0.999", model.data_fingerprint[:12],
+                   "torque_predicted"):
+        assert needed in card, f"the tiny4v card does not mention {needed!r}"
+
 
 def test_eval_reports_arm_joints_whole_episodes_contact_torque_and_the_trunk_ablation(workspace, trained_model,
                                                                                      tmp_path, capsys):
