@@ -320,3 +320,28 @@ def test_the_model_view_adds_each_frame_as_the_autoencoder_shows_it(micro_model)
     np.testing.assert_array_equal(both.episode, np.concatenate([data.episode, data.episode]))
     np.testing.assert_array_equal(both.frames[:len(data)], data.frames)
     assert not np.array_equal(both.frames[len(data):], data.frames)
+
+
+def test_the_model_rollouts_add_the_models_own_frames_labelled_by_physics(micro_model, tmp_path):
+    from hw_core.policy.judge_data import JudgeDataError, model_frames, with_model_rollouts
+    from hw_core.model.rollout import WorldModelRunner
+    from hw_core.model.world_model import load_world_model
+
+    data = toy_frames(episodes=2, steps=14)
+    both = with_model_rollouts(data, micro_model, cache_dir=tmp_path)
+    model = load_world_model(micro_model)
+    rows, frames = model_frames(model, data)
+    context = WorldModelRunner(model).context_frames
+    assert len(rows) == len(data) - 2 * context and len(both) == len(data) + len(rows)  # each episode after its context
+    np.testing.assert_array_equal(np.unique(data.step[rows]), np.arange(context, 14))
+    np.testing.assert_array_equal(both.frames[:len(data)], data.frames)
+    np.testing.assert_array_equal(both.frames[len(data):], frames)                  # the runner's rollout, as eval judge's
+    for name in ("labels", "episode", "step", "commands", "object_labels"):
+        np.testing.assert_array_equal(getattr(both, name)[len(data):], getattr(data, name)[rows])
+    np.testing.assert_array_equal(both.first_rows(np.arange(len(both))), data.first_rows(np.r_[np.arange(len(data)), rows]))
+    cached = list(tmp_path.glob("*_rollouts_*.npz"))
+    assert len(cached) == 1
+    again = with_model_rollouts(data, micro_model, cache_dir=tmp_path)           # from the cache
+    np.testing.assert_array_equal(again.frames, both.frames)
+    with pytest.raises(JudgeDataError, match="no such world model"):
+        with_model_rollouts(data, tmp_path / "missing.pt")

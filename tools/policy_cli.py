@@ -187,7 +187,7 @@ def cmd_train_judge(args) -> int:
     from hw_core.model.seeds import seed_role
     from hw_core.policy.judge import CONFIGS, JudgeFileError
     from hw_core.model.world_model import ModelFileError
-    from hw_core.policy.judge_data import JudgeDataError, cached_frames, with_model_view
+    from hw_core.policy.judge_data import JudgeDataError, cached_frames, with_model_rollouts, with_model_view
     from hw_core.policy.judge_train import JudgeTrainConfig, JudgeTrainingError, ship, train_judge
 
     role = seed_role(args.task, args.seed)
@@ -210,9 +210,12 @@ def cmd_train_judge(args) -> int:
         data = cached_frames(args.task, args.seed, args.episodes, args.image_size, args.cache, log=log)
         if args.model_view:
             data = with_model_view(data, args.model_view, log=log)
+        elif args.model_rollouts:
+            data = with_model_rollouts(data, args.model_rollouts, args.cache, args.device, log=log)
         path = train_judge(data, out, cfg, train_cfg, resume=args.resume, device=args.device, log=log,
                            data_info={"seed_role": role, "command": " ".join(sys.argv[1:]),
-                                      "model_view": str(args.model_view) if args.model_view else None})
+                                      "model_view": str(args.model_view) if args.model_view else None,
+                                      "model_rollouts": str(args.model_rollouts) if args.model_rollouts else None})
         if args.ship:
             log(f"shipped copy (no optimiser state): {ship(path, args.ship)}")
     except (JudgeDataError, JudgeTrainingError, JudgeFileError, DeviceError, ModelFileError) as exc:
@@ -295,8 +298,13 @@ def build_train_judge_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's own)")
     p.add_argument("--cache", type=Path, default=Path("runs/judge/frames"), metavar="DIR",
                    help="where the generated frames are kept (default runs/judge/frames)")
-    p.add_argument("--model-view", type=Path, metavar="M.pt", help="also train on every frame as this world "
-                                                                 "model's autoencoder reconstructs it")
+    views = p.add_mutually_exclusive_group()
+    views.add_argument("--model-view", type=Path, metavar="M.pt", help="also train on every frame as this world "
+                                                                     "model's autoencoder reconstructs it")
+    views.add_argument("--model-rollouts", type=Path, metavar="M.pt",
+                       help="also train on this world model's own frames for the same commands (each episode "
+                            "rolled out open-loop from its first frames, as inside the model), labelled by "
+                            "physics; the rollouts are kept in --cache")
     p.add_argument("--ship", type=Path, metavar="FILE", help="also write a copy without the optimiser state")
     p.set_defaults(func=cmd_train_judge)
     return p

@@ -395,14 +395,85 @@ def through_autoencoder(frames: np.ndarray, model_path: Path | str, batch: int =
     return out
 
 
-def with_model_view(data: JudgeFrames, model_path: Path | str, log: Callable[[str], None] | None = None) -> JudgeFrames:
-    """The frames and, after them, the same frames through the model's autoencoder (same
-    labels, same episodes: a validation episode stays one in both views)."""
-    seen = through_autoencoder(data.frames, model_path, log=log)
-    if seen.shape != data.frames.shape:
-        raise JudgeDataError(f"{model_path} makes {seen.shape[1]}-px frames, the judge's are {data.frames.shape[1]} px")
-    twice = lambda a: np.concatenate([a, a])  # noqa: E731
-    return JudgeFrames(frames=np.concatenate([data.frames, seen]), labels=twice(data.labels),
-                       episode=twice(data.episode), step=twice(data.step), commands=twice(data.commands),
+def model_frames(model, data: JudgeFrames, device: str = "cpu",
+                 log: Callable[[str], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The world model rolled out over every episode of `data` on its commands (see the module
+    docstring): (rows (M,), predicted frames (M, S, S, 3) BGR) for each episode's steps after
+    its first W-1."""
+    from hw_core.model.rollout import WorldModelRunner
+    from hw_core.policy.judge import resize_frames
+
+    runner = WorldModelRunner(model.to(device).eval())
+    size, context = model.cfg.image_size, runner.context_frames
+    rows_out, frames_out = [], []
+    began = time.monotonic()
+    for e in np.unique(data.episode):
+        rows = data.episode_rows(int(e))
+        if len(rows) <= context:
+            continue
+        frames, commands = resize_frames(data.frames[rows], size), data.commands[rows]
+        runner.set_context(frames[:context], commands[:context])
+        for k in range(context, len(rows)):
+            frame, _ = runner.step_frame(commands[k])
+            frames_out.append(frame)
+        rows_out.append(rows[context:])
+        if log:
+            log(f"model rollout: episode {int(e) + 1}/{len(data.seeds)} ({time.monotonic() - began:.0f} s)")
+    if not rows_out:
+        return np.zeros(0, int), np.zeros((0, size, size, 3), np.uint8)
+    return np.concatenate(rows_out), np.stack(frames_out)
+
+
+def _with_frames(data: JudgeFrames, rows: np.ndarray, frames: np.ndarray) -> JudgeFrames:
+    """`data` and, after it, `frames` as other views of its rows `rows` (their labels, episodes
+    and commands: a validation episode stays one in every view, and an episode's first row,
+    what a reference judge reads beside a frame, stays its physics frame)."""
+    if frames.shape[1:] != data.frames.shape[1:]:
+        raise JudgeDataError(f"the world model makes {frames.shape[1]}-px frames, the judge's are "
+                             f"{data.frames.shape[1]} px: --image-size must be the model's")
+    both = lambda a: np.concatenate([a, a[rows]])  # noqa: E731
+    return JudgeFrames(frames=np.concatenate([data.frames, frames]), labels=both(data.labels),
+                       episode=both(data.episode), step=both(data.step), commands=both(data.commands),
                        seeds=data.seeds, scenarios=data.scenarios, task=data.task, run_seed=data.run_seed,
-                       object_labels=twice(data.object_labels), targets=data.targets)
+                       object_labels=both(data.object_labels), targets=data.targets)
+
+
+def with_model_view(data: JudgeFrames, model_path: Path | str, log: Callable[[str], None] | None = None) -> JudgeFrames:
+    """The frames and, after them, the same frames through the model's autoencoder."""
+    return _with_frames(data, np.arange(len(data)), through_autoencoder(data.frames, model_path, log=log))
+
+
+def with_model_rollouts(data: JudgeFrames, model_path: Path | str, cache_dir: Path | str | None = None,
+                        device: str = "cpu", log: Callable[[str], None] | None = None) -> JudgeFrames:
+    """The frames and, after them, the world model's own frames for the same commands: each
+    episode rolled out open-loop from its first W-1 frames, as inside the model (and as `eval
+    judge` scores a judge), each predicted frame labelled by physics's `success()` at its step.
+    A judge trained on these learns what the model's frames show of success, including what
+    they show only indirectly (the arm's pose where the model has lost the object). The
+    rollouts are kept in `cache_dir`, named by the model file's content, so a resumed or
+    repeated training skips them."""
+    import hashlib
+
+    from hw_core.model.world_model import load_world_model
+
+    model_path = Path(model_path)
+    if not model_path.is_file():
+        raise JudgeDataError(f"{model_path}: no such world model file (--model-rollouts names a model.pt)")
+    digest = hashlib.sha256(model_path.read_bytes()).hexdigest()[:12]
+    cached = (Path(cache_dir) / f"{data.task}_s{data.run_seed}_n{len(data.seeds)}_{data.frames.shape[1]}px"
+              f"_v{DATA_VERSION}_rollouts_{digest}.npz") if cache_dir is not None else None
+    if cached is not None and cached.is_file():
+        with np.load(cached, allow_pickle=False) as z:
+            rows, frames = z["rows"], z["frames"]
+        if log:
+            log(f"judge frames: {cached} (cached rollouts of {model_path})")
+    else:
+        rows, frames = model_frames(load_world_model(model_path), data, device, log)
+        if cached is not None:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cached.with_name(cached.name + ".tmp.npz")
+            np.savez_compressed(tmp, rows=rows, frames=frames)
+            tmp.replace(cached)
+            if log:
+                log(f"judge frames: wrote {cached}")
+    return _with_frames(data, rows, frames)

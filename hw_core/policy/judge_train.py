@@ -33,7 +33,7 @@ import torch
 import torch.nn.functional as F
 
 from hw_core.policy.judge import Figures, JudgeConfig, SuccessJudge, load_judge, resize_frames, save_judge, small
-from hw_core.policy.judge_data import JudgeFrames
+from hw_core.policy.judge_data import JudgeFrames, model_frames
 
 
 class JudgeTrainingError(RuntimeError):
@@ -231,34 +231,6 @@ def _line(f: dict) -> str:
 
 
 # ----------------------------------------------------------------------------- evaluation
-def model_frames(model, data: JudgeFrames, device: str = "cpu",
-                 log: Callable[[str], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The world model rolled out over every episode of `data` on its commands (see the module
-    docstring): (rows (M,), predicted frames (M, S, S, 3) BGR) for each episode's steps after
-    its first W-1."""
-    from hw_core.model.rollout import WorldModelRunner
-
-    runner = WorldModelRunner(model.to(device).eval())
-    size, context = model.cfg.image_size, runner.context_frames
-    rows_out, frames_out = [], []
-    began = time.monotonic()
-    for e in np.unique(data.episode):
-        rows = data.episode_rows(int(e))
-        if len(rows) <= context:
-            continue
-        frames, commands = resize_frames(data.frames[rows], size), data.commands[rows]
-        runner.set_context(frames[:context], commands[:context])
-        for k in range(context, len(rows)):
-            frame, _ = runner.step_frame(commands[k])
-            frames_out.append(frame)
-        rows_out.append(rows[context:])
-        if log:
-            log(f"model rollout: episode {int(e) + 1}/{len(data.seeds)} ({time.monotonic() - began:.0f} s)")
-    if not rows_out:
-        return np.zeros(0, int), np.zeros((0, size, size, 3), np.uint8)
-    return np.concatenate(rows_out), np.stack(frames_out)
-
-
 def evaluate_judge(judge_path: Path | str, data: JudgeFrames, model_path: Path | str | None = None,
                    device: str = "cpu", log: Callable[[str], None] | None = None) -> dict:
     """{"physics": figures, "model": figures or None, ...} for the judge on these frames."""
