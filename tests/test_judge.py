@@ -132,6 +132,21 @@ def test_figures_count_each_class():
     assert f["missed_success"] == 1 and f["false_success"] == 1
 
 
+def test_figures_as_trials_succeed_at_an_episodes_first_success_frame(trained):
+    from hw_core.policy.judge_train import figures_of
+
+    data = toy_frames(episodes=4, steps=12, seed=3)        # every episode is done in its second half
+    data.labels[data.episode == 1] = False                 # episode 1 never succeeds in truth
+    data.frames[data.episode == 3] = data.frames[data.episode == 2][0]   # 3 shows a marked board throughout
+    data.labels[data.episode == 3] = True
+    t = figures_of(load_judge(trained)[0], data)["as_trials"]
+    assert t["frames"] == 4 and t["success_frames"] == 3
+    # The judge reads episode 1's done halves as done (a false success, whatever its truth), and
+    # never sees episode 3 done (missed): episodes 0 and 2 agree.
+    assert t["judged_successes"] == 3 and t["false_success"] == 1 and t["missed_success"] == 1
+    assert t["accuracy"] == pytest.approx(0.5)
+
+
 def test_eval_judge_reports_per_class_figures_on_physics_and_model_frames(trained, micro_model, tmp_path):
     data = toy_frames(episodes=2, steps=12, seed=3)
     data.run_seed = 900
@@ -157,6 +172,7 @@ def test_eval_judge_reports_per_class_figures_on_physics_and_model_frames(traine
                            str(trained), "--episodes", "2", "--no-model", "--cache", str(cache)],
                           cwd=REPO, capture_output=True, text=True, timeout=240)
     assert text.returncode == 0 and "recall success" in text.stdout and "not success" in text.stdout
+    assert "as trials" in text.stdout and "judged 2 of 2 episodes, truly 2" in text.stdout
 
 
 def test_train_judge_refuses_held_out_seeds_and_eval_names_the_missing_judge(tmp_path):

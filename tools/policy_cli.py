@@ -272,6 +272,10 @@ def cmd_eval_judge(args) -> int:
                  ("physics frames of the same steps", report["physics_same_steps"])]
     for name, figures in rows:
         print("  " + _figure_line(name, figures))
+        t = figures["as_trials"]
+        print(f"    as trials (an episode succeeds at its first success frame): judged {t['judged_successes']} of "
+              f"{t['frames']} episodes, truly {t['success_frames']}; agreement {t['accuracy']:.3f} "
+              f"({t['false_success']} false successes, {t['missed_success']} missed)")
         for scenario, f in figures["by_scenario"].items():
             print("    " + _figure_line(scenario, f))
     if report["seed_role"] == "test":

@@ -103,8 +103,17 @@ def figures_of(judge: SuccessJudge, data: JudgeFrames, rows: np.ndarray | None =
     for name in sorted(set(data.scenarios[data.episode[rows]])):
         mask = data.scenarios[data.episode[rows]] == name
         by_scenario[str(name)] = Figures.of(truth[mask], verdict[mask]).as_dict()
-    return Figures.of(truth, verdict, episodes=int(len(np.unique(data.episode[rows]))),
-                      by_scenario=by_scenario).as_dict()
+    # As a trial inside the model reads it: an episode succeeds at the judge's first success
+    # frame, and truly succeeded where success() held at any of the same steps.
+    episodes = np.unique(data.episode[rows])
+    at = np.searchsorted(episodes, data.episode[rows])
+    truly, judged = np.zeros(len(episodes), bool), np.zeros(len(episodes), bool)
+    np.logical_or.at(truly, at, truth)
+    np.logical_or.at(judged, at, verdict)
+    as_trials = Figures.of(truly, judged).as_dict()
+    as_trials["judged_successes"] = int(judged.sum())
+    return Figures.of(truth, verdict, episodes=int(len(episodes)), by_scenario=by_scenario,
+                      as_trials=as_trials).as_dict()
 
 
 def train_judge(data: JudgeFrames, out_dir: Path | str, cfg: JudgeConfig | None = None,
