@@ -165,8 +165,11 @@ def test_a_policy_that_reads_torque_does_not_drive_a_world_that_predicts_none(tm
         status = wait_for(refused, 120)
         assert status is not None, peer.statuses[-1].reason if peer.statuses else "no status"
         assert status.mode in ("STARTING", "SAFE") and "image-only policy" in status.reason, status.reason
+        # The policy refused on a prediction it read; this peer's own subscription may see its
+        # first one a moment later on a loaded machine.
+        assert wait_for(lambda: len(peer.predictions) > 0, 60), "no prediction reached the test's peer"
         with peer.lock:
-            assert peer.predictions and not any(p.torque_predicted for p in peer.predictions)
+            assert not any(p.torque_predicted for p in peer.predictions)
             assert peer.commands == []
     finally:
         output = stop(proc)
