@@ -95,11 +95,12 @@ def test_the_checkpoint_round_trips_resumes_and_ships_small(trained, tmp_path):
     again, blob2 = load_judge(copy)
     frames = toy_frames(episodes=2, seed=9).frames
     np.testing.assert_array_equal(judge.probability(frames), again.probability(frames))
-    assert again.cfg == judge.cfg and blob2["figures"] == blob["figures"]
+    same = lambda a, b: json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)  # noqa: E731 (NaN rates)
+    assert again.cfg == judge.cfg and same(blob2["figures"], blob["figures"])
 
     shipped = ship(trained, tmp_path / "shipped" / "judge.pt")
     kept = torch.load(shipped, weights_only=True)
-    assert "optimizer" not in kept and "rng" not in kept and kept["figures"] == blob["figures"]
+    assert "optimizer" not in kept and "rng" not in kept and same(kept["figures"], blob["figures"])
     assert shipped.stat().st_size < trained.stat().st_size
     np.testing.assert_allclose(load_judge(shipped)[0].probability(frames), judge.probability(frames), atol=0.02)
     with pytest.raises(JudgeTrainingError, match="no optimiser state"):
@@ -217,6 +218,28 @@ def test_eval_policy_learned_runs_trials_inside_the_model(trained, micro_model, 
     assert full.success and full.success_step == 2 and full.steps == 6 and full.replay_success is True
     assert full.full_rollout and full.max_steps == 6    # what the tables read to trust the replay
     assert replayed == [(trial_seed(4, 0), 6)]
+
+
+def test_a_judge_that_holds_succeeds_on_its_kth_frame_in_a_row_and_the_trial_keeps_every_p(
+        trained, micro_model, policy_file, tmp_path, monkeypatch):
+    from hw_core.policy.judge import first_held
+    from hw_core.policy.learned_world import LearnedWorld
+
+    p = [0.9, 0.2, 0.6, 0.7, 0.1, 0.8, 0.5, 0.9, 0.4]
+    assert first_held(p, 0.5) == 0 and first_held(p, 0.5, 2) == 3 and first_held(p, 0.5, 3) == 7
+    assert first_held(p, 0.95) is None and first_held([], 0.5, 3) is None
+
+    held = ship(trained, tmp_path / "held.pt", hold_frames=3)
+    assert load_judge(held)[0].cfg.hold_frames == 3 and load_judge(trained)[0].cfg.hold_frames == 1
+    with pytest.raises(JudgeTrainingError, match="≥ 1"):
+        ship(trained, tmp_path / "bad.pt", hold_frames=0)
+
+    sequence = iter(p + [0.0] * 20)                   # the judge's p of the start frame, then of each step's
+    monkeypatch.setattr(LearnedWorld, "success_probability", lambda self: next(sequence))
+    (trial,) = evaluate_policy(policy_file, "wipe", world="learned", trials=1, seed=4, max_steps=10,
+                               model=micro_model, judge=held, full_rollouts=True)
+    assert trial.success and trial.success_step == 7 and trial.steps == 10
+    assert trial.judge_p == p + [0.0, 0.0]            # every frame's p, past the verdict too
 
 
 def test_inside_a_vision_only_model_only_an_image_only_policy_is_evaluated(trained, tmp_path):

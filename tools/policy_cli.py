@@ -202,6 +202,8 @@ def cmd_train_judge(args) -> int:
             setattr(train_cfg, key, getattr(args, key))
     if train_cfg.steps < 1 or train_cfg.batch_size < 2 or train_cfg.checkpoint_every < 1 or args.episodes < 2:
         return _error(prog, "--steps and --checkpoint-every must be ≥ 1, --batch-size and --episodes ≥ 2")
+    if args.hold_frames is not None and (args.hold_frames < 1 or not args.ship):
+        return _error(prog, "--hold-frames K (≥ 1) goes with --ship FILE: the shipped copy's episode rule")
     _set_threads(args.threads)
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     out = args.out or Path("runs/judge") / args.task
@@ -217,7 +219,7 @@ def cmd_train_judge(args) -> int:
                                       "model_view": str(args.model_view) if args.model_view else None,
                                       "model_rollouts": str(args.model_rollouts) if args.model_rollouts else None})
         if args.ship:
-            log(f"shipped copy (no optimiser state): {ship(path, args.ship)}")
+            log(f"shipped copy (no optimiser state): {ship(path, args.ship, args.hold_frames)}")
     except (JudgeDataError, JudgeTrainingError, JudgeFileError, DeviceError, ModelFileError) as exc:
         return _error(prog, str(exc))
     return 0
@@ -310,6 +312,8 @@ def build_train_judge_parser() -> argparse.ArgumentParser:
                             "rolled out open-loop from its first frames, as inside the model), labelled by "
                             "physics; the rollouts are kept in --cache")
     p.add_argument("--ship", type=Path, metavar="FILE", help="also write a copy without the optimiser state")
+    p.add_argument("--hold-frames", type=int, metavar="K", help="with --ship: an episode succeeds once K frames "
+                                                               "in a row are judged done (default 1)")
     p.set_defaults(func=cmd_train_judge)
     return p
 

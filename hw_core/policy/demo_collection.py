@@ -275,7 +275,7 @@ def rejudge(attempt: Attempt, judge, contexts: Path | None = None) -> Attempt:
         context = ensure_context(judge.cfg.task, attempt.seed, Path(contexts))   # made from the seed if missing
         scene = scene_of_episode(context, judge.cfg.task, judge.cfg.image_size)
     p = judge.probability(np.ascontiguousarray(demo.frame[..., ::-1]), scene)  # the judge reads BGR
-    first = first_success(p, demo.t_s, judge.cfg.threshold)
+    first = first_success(p, demo.t_s, judge.cfg.threshold, judge.cfg.hold_frames)
     return replace(attempt, success=first is not None, first_success_s=first, frames=len(p),
                    p_success_max=float(p.max()) if len(p) else 0.0, p_success_first=float(p[0]) if len(p) else 0.0)
 
@@ -294,12 +294,13 @@ def summary_table(summary: dict) -> str:
     return "\n".join(rows)
 
 
-def first_success(probabilities, times_s, threshold: float) -> float | None:
-    """The time of the first frame whose p(success) reaches the threshold, or None."""
-    for p, t in zip(probabilities, times_s):
-        if p >= threshold:
-            return float(t)
-    return None
+def first_success(probabilities, times_s, threshold: float, hold: int = 1) -> float | None:
+    """The time of the frame that completes the first run of `hold` frames whose p(success)
+    reaches the threshold (the judge's rule, judge.first_held), or None."""
+    from hw_core.policy.judge import first_held
+
+    i = first_held(probabilities, threshold, hold)
+    return None if i is None else float(list(times_s)[i])
 
 
 def replay_in_physics(task: str, seed: int, actions) -> tuple[bool, int | None]:
@@ -475,7 +476,7 @@ def collect_episode(task: str, seed: int, feedback_on: bool, out: Path, judge, c
         attempt.frames = len(images)
         attempt.p_success_max = float(probabilities.max()) if len(probabilities) else 0.0
         attempt.p_success_first = float(probabilities[0]) if len(probabilities) else 0.0
-        attempt.first_success_s = first_success(probabilities, times, judge.cfg.threshold)
+        attempt.first_success_s = first_success(probabilities, times, judge.cfg.threshold, judge.cfg.hold_frames)
         attempt.success = attempt.first_success_s is not None
         attempt.deepest_mm = round(1000 * measures.deepest_m, 1) if measures.surface_z is not None else None
         attempt.felt_peak_nm = round(measures.felt_peak_nm, 3)

@@ -62,6 +62,9 @@ class TrialResult:
     # (--full-rollouts); replay_success is then about the whole rollout, not its start.
     full_rollout: bool | None = None
     instruction: str = ""            # what the policy was told (a policy trained on instructions)
+    # Inside the model: the judge's p(success) of every frame from the start (the verdict's
+    # inputs, so that another threshold or hold can be read off the trial afterwards).
+    judge_p: list | None = None
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -52,6 +52,7 @@ class JudgeConfig:
     stem: int = 16                                # channels of the full-resolution stem
     widths: tuple[int, ...] = (32, 48, 64)        # one stride-2 block each: 64 → 32 → 16 → 8
     threshold: float = 0.5                        # p(success) at or above it: success
+    hold_frames: int = 1                          # an episode succeeds once this many frames in a row do
     reference: bool = False                       # each frame is read beside the episode's first
     objects: int = 1                              # one logit per object; the verdict reads the target's
 
@@ -213,6 +214,19 @@ class SuccessJudge(nn.Module):
     def verdict(self, frame: np.ndarray, scene: JudgeScene | None = None) -> bool:
         """Is the task done in this one frame (BGR uint8 (H, W, 3)) of the episode `scene` tells of?"""
         return self.probability(frame, scene) >= self.cfg.threshold
+
+
+def first_held(probabilities, threshold: float, hold: int = 1) -> int | None:
+    """The index of the frame that completes the first run of `hold` frames in a row judged
+    done (p ≥ threshold), or None: where an episode's success is declared. A hold of a few
+    frames keeps one stray frame from ending a trial; a task's success() lasts (a door stays
+    open, a box stands) longer than a hold."""
+    run = 0
+    for i, p in enumerate(probabilities):
+        run = run + 1 if p >= threshold else 0
+        if run >= max(1, int(hold)):
+            return i
+    return None
 
 
 # ----------------------------------------------------------------------------- checkpoint

@@ -32,7 +32,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hw_core.policy.judge import Figures, JudgeConfig, SuccessJudge, load_judge, resize_frames, save_judge, small
+from hw_core.policy.judge import (Figures, JudgeConfig, SuccessJudge, first_held, load_judge, resize_frames, save_judge,
+                                  small)
 from hw_core.policy.judge_data import JudgeFrames, model_frames
 
 
@@ -103,13 +104,15 @@ def figures_of(judge: SuccessJudge, data: JudgeFrames, rows: np.ndarray | None =
     for name in sorted(set(data.scenarios[data.episode[rows]])):
         mask = data.scenarios[data.episode[rows]] == name
         by_scenario[str(name)] = Figures.of(truth[mask], verdict[mask]).as_dict()
-    # As a trial inside the model reads it: an episode succeeds at the judge's first success
-    # frame, and truly succeeded where success() held at any of the same steps.
+    # As a trial inside the model reads it: an episode succeeds where the judge has passed
+    # `hold_frames` frames in a row, and truly succeeded where success() held at any of the same steps.
     episodes = np.unique(data.episode[rows])
-    at = np.searchsorted(episodes, data.episode[rows])
     truly, judged = np.zeros(len(episodes), bool), np.zeros(len(episodes), bool)
-    np.logical_or.at(truly, at, truth)
-    np.logical_or.at(judged, at, verdict)
+    for i, e in enumerate(episodes):
+        mine = np.flatnonzero(data.episode[rows] == e)
+        mine = mine[np.argsort(data.step[rows][mine], kind="stable")]
+        truly[i] = truth[mine].any()
+        judged[i] = first_held(p[mine], judge.cfg.threshold, judge.cfg.hold_frames) is not None
     as_trials = Figures.of(truly, judged).as_dict()
     as_trials["judged_successes"] = int(judged.sum())
     return Figures.of(truth, verdict, episodes=int(len(episodes)), by_scenario=by_scenario,
@@ -224,10 +227,16 @@ def train_judge(data: JudgeFrames, out_dir: Path | str, cfg: JudgeConfig | None 
     return path
 
 
-def ship(checkpoint: Path | str, out: Path | str) -> Path:
+def ship(checkpoint: Path | str, out: Path | str, hold_frames: int | None = None) -> Path:
     """A copy of a judge checkpoint to ship: without what only a resume needs (optimiser, rng),
-    its weights stored as float16 (half the size; load_judge runs them in float32)."""
+    its weights stored as float16 (half the size; load_judge runs them in float32).
+    `hold_frames`: the episode rule to ship it with (JudgeConfig.hold_frames), chosen on the
+    development set after training; None keeps the checkpoint's."""
     judge, blob = load_judge(checkpoint)
+    if hold_frames is not None:
+        if int(hold_frames) < 1:
+            raise JudgeTrainingError(f"hold frames must be ≥ 1, not {hold_frames}")
+        judge.cfg.hold_frames = int(hold_frames)
     keep = {k: v for k, v in blob.items() if k not in ("format", "version", "config", "model", "optimizer", "rng")}
     return save_judge(out, judge, half=True, **keep)
 

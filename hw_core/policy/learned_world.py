@@ -55,6 +55,8 @@ class LearnedWorld:
         self.model_id = f"{Path(model_path).parent.name}/{Path(model_path).name}@{model.step}"
         self.obs: Observation | None = None
         self.judge_scene = JudgeScene()
+        self.last_probability: float | None = None   # the judge's p(success) of the newest frame
+        self._held = 0                               # frames in a row judged done
 
     def reset(self, seed: int) -> Observation:
         sim_obs = self.sim.reset(seed)
@@ -67,6 +69,7 @@ class LearnedWorld:
             sim_obs = self.sim.step(hold)
         self.runner.set_context(np.stack(frames), np.tile(hold.astype(np.float32), (context, 1)))
         self.judge_scene = JudgeScene(reference=frames[0], target=self.task.target_object)
+        self.last_probability, self._held = None, 0
         return self.step(hold)
 
     def step(self, command) -> Observation:
@@ -87,7 +90,11 @@ class LearnedWorld:
         return self.judge.probability(self.obs.frame, self.judge_scene)
 
     def success(self) -> bool:
-        return self.success_probability() >= self.judge.cfg.threshold
+        """Whether the judge has now passed `hold_frames` frames in a row (judge.first_held's
+        rule); called once per frame."""
+        self.last_probability = self.success_probability()
+        self._held = self._held + 1 if self.last_probability >= self.judge.cfg.threshold else 0
+        return self._held >= max(1, self.judge.cfg.hold_frames)
 
     def close(self) -> None:
         self.sim.close()
@@ -109,17 +116,19 @@ def run_learned_trial(world: LearnedWorld, runner, seed: int, trial: int = 0, ma
     runner.reset()
     runner.instruct(world.task.instruction)
     success_step = 0 if world.success() else None
-    steps, commands = 0, []
+    steps, commands, judged = 0, [], [world.last_probability]
     with torch.inference_mode():
         while (full or success_step is None) and steps < max_steps:
             commands.append(runner.step(obs.frame, obs.q, obs.tau))
             obs = world.step(commands[-1])
             steps += 1
-            if success_step is None and world.success():
+            if world.success() and success_step is None:
                 success_step = steps
+            judged.append(world.last_probability)
     replayed = world.replay_in_physics(seed, commands)
     return TrialResult(trial=trial, seed=seed, task=world.task.name, world="learned",
                        success=success_step is not None, steps=steps, success_step=success_step,
                        sim_s=steps * 0.1, wall_s=time.monotonic() - started, policy=runner.name,
                        replay_success=replayed, max_steps=max_steps, full_rollout=full,
-                       instruction=runner.instruction)
+                       instruction=runner.instruction,
+                       judge_p=[None if p is None else round(float(p), 3) for p in judged])
