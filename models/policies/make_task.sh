@@ -56,18 +56,25 @@ cells)
   skipped=""
   # run in $runs : file here : configuration (the cells' names) : the learned world's model where
   # not the task's shipped one (the image-only policy of the vision stage: inside the
-  # vision-only model its demonstrations were made in). CELLS="image_only" (names) scores only those.
+  # vision-only model its demonstrations were made in). CELLS="image_only" (names) scores only those;
+  # WORLDS="learned" scores only the in-model cells of the shipped policies (after a new judge:
+  # the physics cells do not read it).
+  worlds=" ${WORLDS:-physics learned} "
   for row in fb_on:policy:fb_on fb_off:fb_off:fb_off image_only_fb_off:image_only_fb_off:image_only_fb_off \
              physics:physics:physics image_only:image_only:image_only:models/tiny4v/model.pt; do
     IFS=: read -r run name conf model <<< "$row"
     [ -n "${CELLS:-}" ] && [[ " $CELLS " != *" $conf "* ]] && continue
-    [ -f "$runs/$run/policy.pt" ] || { echo "skipping $conf: no $runs/$run/policy.pt"; skipped="$skipped $conf"; continue; }
-    python -c "from hw_core.policy.checkpoint import ship_policy; print(ship_policy('$runs/$run/policy.pt', '$here/$name.pt'))"
-    "$hw" eval policy --policy $here/$name.pt --world physics --task $task --trials 20 --seed 1000 --json \
-        > $here/cells/$conf.physics.jsonl 2> runs/logs/cell_${task}_$conf.physics.err &
-    "$hw" eval policy --policy $here/$name.pt --world learned --task $task --trials 20 --seed 1000 \
-        ${model:+--model $model} --full-rollouts --json > $here/cells/$conf.learned.jsonl \
-        2> runs/logs/cell_${task}_$conf.learned.err
+    if [[ $worlds == *" physics "* ]]; then
+      [ -f "$runs/$run/policy.pt" ] || { echo "skipping $conf: no $runs/$run/policy.pt"; skipped="$skipped $conf"; continue; }
+      python -c "from hw_core.policy.checkpoint import ship_policy; print(ship_policy('$runs/$run/policy.pt', '$here/$name.pt'))"
+      "$hw" eval policy --policy $here/$name.pt --world physics --task $task --trials 20 --seed 1000 --json \
+          > $here/cells/$conf.physics.jsonl 2> runs/logs/cell_${task}_$conf.physics.err &
+    fi
+    if [[ $worlds == *" learned "* ]]; then
+      "$hw" eval policy --policy $here/$name.pt --world learned --task $task --trials 20 --seed 1000 \
+          ${model:+--model $model} --full-rollouts --json > $here/cells/$conf.learned.jsonl \
+          2> runs/logs/cell_${task}_$conf.learned.err
+    fi
     wait
   done
   if [ -n "$skipped" ] && [ -z "${CELLS:-}" ]; then echo "not scored (no policy):$skipped" >&2; exit 1; fi ;;
