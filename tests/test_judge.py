@@ -384,3 +384,31 @@ def test_the_model_rollouts_add_the_models_own_frames_labelled_by_physics(micro_
     np.testing.assert_array_equal(again.frames, both.frames)
     with pytest.raises(JudgeDataError, match="no such world model"):
         with_model_rollouts(data, tmp_path / "missing.pt")
+
+
+def test_judge_hold_reads_the_rule_off_saved_trials_by_balanced_accuracy(tmp_path):
+    from hw_core.policy.judge_train import hold_figures
+
+    stray = [0.1] * 5 + [0.9] + [0.1] * 30              # one stray frame judged done
+    held = [0.1] * 5 + [0.9] * 12 + [0.1] * 19         # 12 frames in a row
+    trials = [{"trial": i, "world": "learned", "judge_p": p, "replay_success": truth}
+              for i, (p, truth) in enumerate([(stray, False)] * 6 + [(held, True)] * 2)]
+    one, ten, twenty = hold_figures(trials, [1, 10, 20])
+    assert one["judged_successes"] == 8 and one["false_success"] == 6 and one["balanced_accuracy"] == 0.5
+    assert ten["judged_successes"] == 2 and ten["balanced_accuracy"] == 1.0 and ten["agreement"] == 1.0
+    # Never passing agrees with 6 of 8 but recalls no success: balanced accuracy says so.
+    assert twenty["judged_successes"] == 0 and twenty["agreement"] == 0.75 and twenty["balanced_accuracy"] == 0.5
+    with pytest.raises(JudgeTrainingError, match="full-rollouts"):
+        hold_figures([{"trial": 0, "world": "learned", "judge_p": None, "replay_success": True}], [1])
+
+    cells = tmp_path / "cells"
+    cells.mkdir()
+    (cells / "a.learned.jsonl").write_text("".join(json.dumps(t) + "\n" for t in trials) + json.dumps({"summary": True}) + "\n")
+    out = subprocess.run([sys.executable, "-m", "tools.cli", "eval", "judge-hold", str(cells), "--holds", "1,10,20",
+                          "--json"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert report["best_hold_frames"] == 10 and [r["hold_frames"] for r in report["holds"]] == [1, 10, 20]
+    bad = subprocess.run([sys.executable, "-m", "tools.cli", "eval", "judge-hold", str(cells), "--holds", "0,3"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--holds" in bad.stderr

@@ -8,6 +8,7 @@
     hapticworld train judge --task T [--out DIR] [--seed S] [--episodes N] [--steps N] [--resume CKPT]
     hapticworld eval policy-tables DIR [--plots DIR] [--json]     Q3 / Q4 from saved eval policy --json runs
     hapticworld eval judge --task T [--judge J.pt] [--seed S] [--episodes N] [--model M.pt | --no-model] [--json]
+    hapticworld eval judge-hold FILE|DIR ... [--holds 1,2,3] [--json]   the judge's episode rule against the replays
 
 The success judge (`train judge`, `eval judge`: hw_core/policy/judge*.py) is what says
 "success" inside the learned world. `train` and `eval` are the world model's parsers (tools/model_cli.py), whose first argument is
@@ -285,6 +286,60 @@ def cmd_eval_judge(args) -> int:
     return 0
 
 
+def cmd_judge_hold(args) -> int:
+    prog = "hapticworld eval judge-hold"
+    from hw_core.policy.judge_train import JudgeTrainingError, hold_figures
+
+    files = [f for path in args.paths for f in (sorted(path.rglob("*.jsonl")) if path.is_dir() else [path])]
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing or not files:
+        return _error(prog, f"no such trial file: {', '.join(missing) or ' '.join(map(str, args.paths))} "
+                            f"(`eval policy --world learned --full-rollouts --json` writes them)")
+    trials = []
+    for f in files:
+        for line in f.read_text().splitlines():
+            row = json.loads(line) if line.strip() else {}
+            if row.get("world") == "learned" and "trial" in row:
+                trials.append(row)
+    try:
+        holds = sorted({int(h) for h in args.holds.split(",")})
+        if holds[0] < 1:
+            raise ValueError
+    except ValueError:
+        return _error(prog, f"--holds {args.holds!r}: a comma-separated list of whole numbers ≥ 1")
+    try:
+        rows = hold_figures(trials, holds, args.threshold)
+    except JudgeTrainingError as exc:
+        return _error(prog, str(exc))
+    best = max(rows, key=lambda r: (r["balanced_accuracy"], -r["hold_frames"]))
+    if args.json:
+        print(json.dumps({"files": [str(f) for f in files], "threshold": args.threshold, "holds": rows,
+                          "best_hold_frames": best["hold_frames"]}))
+        return 0
+    print(f"{rows[0]['trials']} trials inside the model from {len(files)} files, {rows[0]['replay_successes']} "
+          f"succeeding when their commands are replayed in physics; threshold {args.threshold}")
+    for r in rows:
+        print(f"  hold {r['hold_frames']:3d}: balanced accuracy {r['balanced_accuracy']:.3f}, agreement "
+              f"{r['agreement']:.3f}; judged {r['judged_successes']} ({r['false_success']} false, "
+              f"{r['missed_success']} missed)")
+    print(f"best: hold {best['hold_frames']} (the shortest of the best balanced accuracy); ship it with "
+          f"`train judge ... --ship FILE --hold-frames {best['hold_frames']}` or judge_train.ship(..., hold_frames=K)")
+    return 0
+
+
+def build_judge_hold_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hapticworld eval judge-hold",
+                                description="a judge's episode rule (frames in a row judged done) against the "
+                                            "physics replay, from saved trials inside the model (docs/policies.md)")
+    p.add_argument("paths", type=Path, nargs="+", metavar="FILE|DIR",
+                   help="eval policy --world learned --full-rollouts --json outputs, or folders of them")
+    p.add_argument("--holds", default="1,2,3,5,8,10,15,20,25,30,40,50", metavar="K,K,...")
+    p.add_argument("--threshold", type=float, default=0.5, metavar="P")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_judge_hold)
+    return p
+
+
 def build_train_judge_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hapticworld train judge",
                                 description="train the success judge (a frame classifier) on physics frames "
@@ -406,3 +461,4 @@ def register(sub) -> None:
         _attach(sub.choices["eval"], "policy", build_eval_parser())
         _attach(sub.choices["eval"], "judge", build_eval_judge_parser())
         _attach(sub.choices["eval"], "policy-tables", build_policy_tables_parser())
+        _attach(sub.choices["eval"], "judge-hold", build_judge_hold_parser())

@@ -249,6 +249,32 @@ def _line(f: dict) -> str:
 
 
 # ----------------------------------------------------------------------------- evaluation
+def hold_figures(trials: list[dict], holds, threshold: float = 0.5) -> list[dict]:
+    """How a judge's verdicts on trials inside the model agree with the physics replay of the
+    same commands, for each episode rule (`hold` frames in a row, judge.first_held), read off
+    trials that kept every frame's p(success) (`eval policy --world learned --full-rollouts`:
+    `judge_p`, `replay_success`). Balanced accuracy (the mean of the two recalls) is what to
+    choose a hold by: replayed successes are rare for some policies, and plain agreement then
+    favours a judge that never passes."""
+    kept = [t for t in trials if t.get("judge_p") is not None and t.get("replay_success") is not None]
+    if not kept:
+        raise JudgeTrainingError("no trial holds judge_p and replay_success: run `hapticworld eval policy --world "
+                                 "learned --full-rollouts --json` (this version) to make them")
+    truth = np.array([bool(t["replay_success"]) for t in kept])
+    rows = []
+    for hold in holds:
+        judged = np.array([first_held([p for p in t["judge_p"] if p is not None], threshold, hold) is not None
+                           for t in kept])
+        f = Figures.of(truth, judged).as_dict()
+        rates = [r for r in (f["recall_success"], f["recall_not_success"]) if r == r]   # a class may be absent
+        rows.append({"hold_frames": int(hold), "trials": len(kept), "judged_successes": int(judged.sum()),
+                     "replay_successes": int(truth.sum()), "agreement": f["accuracy"],
+                     "balanced_accuracy": float(np.mean(rates)), "recall_success": f["recall_success"],
+                     "recall_not_success": f["recall_not_success"], "false_success": f["false_success"],
+                     "missed_success": f["missed_success"]})
+    return rows
+
+
 def evaluate_judge(judge_path: Path | str, data: JudgeFrames, model_path: Path | str | None = None,
                    device: str = "cpu", log: Callable[[str], None] | None = None) -> dict:
     """{"physics": figures, "model": figures or None, ...} for the judge on these frames."""
