@@ -177,6 +177,11 @@ def test_an_episode_starts_only_once_the_leader_holds_the_arm_at_home():
 def test_success_is_the_first_frame_the_judge_passes():
     assert first_success([0.1, 0.4, 0.7, 0.9], [0.0, 0.1, 0.2, 0.3], 0.5) == 0.2
     assert first_success([0.1, 0.2], [0.0, 0.1], 0.5) is None
+    # With a hold, the success is the run's, and its time the run's first frame: a judge that
+    # passes the untouched scene is seen as such (judge_void) whatever its hold.
+    p, t = [0.9, 0.9, 0.9, 0.2, 0.8, 0.8], [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
+    assert first_success(p, t, 0.5, hold=3) == 0.0 and first_success(p, t, 0.5, hold=4) is None
+    assert first_success([0.2] + p[3:], [0.0] + t[3:], 0.5, hold=2) == 0.4
 
 
 def test_throughput_per_condition():

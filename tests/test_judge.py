@@ -234,8 +234,15 @@ def test_a_judge_that_holds_succeeds_on_its_kth_frame_in_a_row_and_the_trial_kee
     with pytest.raises(JudgeTrainingError, match="≥ 1"):
         ship(trained, tmp_path / "bad.pt", hold_frames=0)
 
-    sequence = iter(p + [0.0] * 20)                   # the judge's p of the start frame, then of each step's
+    # Two trials in a row: the first ends on a run two frames long, which must not carry over.
+    first = [0.1, 0.2, 0.9, 0.9]
+    sequence = iter(first + p + [0.0] * 20)           # the judge's p of each start frame, then of each step's
     monkeypatch.setattr(LearnedWorld, "success_probability", lambda self: next(sequence))
+    one, two = evaluate_policy(policy_file, "wipe", world="learned", trials=2, seed=4, max_steps=3,
+                               model=micro_model, judge=held, full_rollouts=True)
+    assert not one.success and one.judge_p == first
+    assert not two.success and two.judge_p == p[:4]   # 0.9 … no run of three in its first four
+    sequence = iter(p + [0.0] * 20)
     (trial,) = evaluate_policy(policy_file, "wipe", world="learned", trials=1, seed=4, max_steps=10,
                                model=micro_model, judge=held, full_rollouts=True)
     assert trial.success and trial.success_step == 7 and trial.steps == 10
@@ -361,7 +368,7 @@ def test_the_model_view_adds_each_frame_as_the_autoencoder_shows_it(micro_model)
     assert not np.array_equal(both.frames[len(data):], data.frames)
 
 
-def test_the_model_rollouts_add_the_models_own_frames_labelled_by_physics(micro_model, tmp_path):
+def test_the_model_rollouts_add_the_models_own_frames_labelled_by_physics(micro_model, tmp_path, monkeypatch):
     from hw_core.policy.judge_data import JudgeDataError, model_frames, with_model_rollouts
     from hw_core.model.rollout import WorldModelRunner
     from hw_core.model.world_model import load_world_model
@@ -380,8 +387,16 @@ def test_the_model_rollouts_add_the_models_own_frames_labelled_by_physics(micro_
     np.testing.assert_array_equal(both.first_rows(np.arange(len(both))), data.first_rows(np.r_[np.arange(len(data)), rows]))
     cached = list(tmp_path.glob("*_rollouts_*.npz"))
     assert len(cached) == 1
+    import hw_core.policy.judge_data as judge_data
+
+    def no_rollout(*args, **kwargs):
+        raise AssertionError("rolled out again instead of reading the cache")
+    monkeypatch.setattr(judge_data, "model_frames", no_rollout)
     again = with_model_rollouts(data, micro_model, cache_dir=tmp_path)           # from the cache
     np.testing.assert_array_equal(again.frames, both.frames)
+    other = toy_frames(episodes=2, steps=14, seed=1)                            # other episodes, same names
+    with pytest.raises(AssertionError, match="rolled out again"):
+        with_model_rollouts(other, micro_model, cache_dir=tmp_path)
     with pytest.raises(JudgeDataError, match="no such world model"):
         with_model_rollouts(data, tmp_path / "missing.pt")
 
@@ -391,7 +406,8 @@ def test_judge_hold_reads_the_rule_off_saved_trials_by_balanced_accuracy(tmp_pat
 
     stray = [0.1] * 5 + [0.9] + [0.1] * 30              # one stray frame judged done
     held = [0.1] * 5 + [0.9] * 12 + [0.1] * 19         # 12 frames in a row
-    trials = [{"trial": i, "world": "learned", "judge_p": p, "replay_success": truth}
+    trials = [{"trial": i, "task": "wipe", "world": "learned", "seed": i, "success": False, "steps": 36,
+               "full_rollout": True, "judge_p": p, "replay_success": truth}
               for i, (p, truth) in enumerate([(stray, False)] * 6 + [(held, True)] * 2)]
     one, ten, twenty = hold_figures(trials, [1, 10, 20])
     assert one["judged_successes"] == 8 and one["false_success"] == 6 and one["balanced_accuracy"] == 0.5
@@ -409,6 +425,12 @@ def test_judge_hold_reads_the_rule_off_saved_trials_by_balanced_accuracy(tmp_pat
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
     assert report["best_hold_frames"] == 10 and [r["hold_frames"] for r in report["holds"]] == [1, 10, 20]
+    assert report["task"] == "wipe" and "NaN" not in out.stdout
     bad = subprocess.run([sys.executable, "-m", "tools.cli", "eval", "judge-hold", str(cells), "--holds", "0,3"],
                          cwd=REPO, capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--holds" in bad.stderr
+    # Trials that stopped at the live verdict kept no frames after it: refused, by file.
+    (cells / "a.learned.jsonl").write_text("".join(json.dumps(t | {"full_rollout": False}) + "\n" for t in trials))
+    stopped = subprocess.run([sys.executable, "-m", "tools.cli", "eval", "judge-hold", str(cells)],
+                             cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert stopped.returncode == 2 and "--full-rollouts" in stopped.stderr and "a.learned.jsonl" in stopped.stderr

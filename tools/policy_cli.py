@@ -214,7 +214,9 @@ def cmd_train_judge(args) -> int:
         if args.model_view:
             data = with_model_view(data, args.model_view, log=log)
         elif args.model_rollouts:
-            data = with_model_rollouts(data, args.model_rollouts, args.cache, args.device, log=log)
+            from hw_core.model.device import resolve_device
+
+            data = with_model_rollouts(data, args.model_rollouts, args.cache, resolve_device(args.device), log=log)
         path = train_judge(data, out, cfg, train_cfg, resume=args.resume, device=args.device, log=log,
                            data_info={"seed_role": role, "command": " ".join(sys.argv[1:]),
                                       "model_view": str(args.model_view) if args.model_view else None,
@@ -276,7 +278,8 @@ def cmd_eval_judge(args) -> int:
     for name, figures in rows:
         print("  " + _figure_line(name, figures))
         t = figures["as_trials"]
-        print(f"    as trials (an episode succeeds at its first success frame): judged {t['judged_successes']} of "
+        print(f"    as trials (an episode succeeds once {report['hold_frames']} frame(s) in a row are judged done): "
+              f"judged {t['judged_successes']} of "
               f"{t['frames']} episodes, truly {t['success_frames']}; agreement {t['accuracy']:.3f} "
               f"({t['false_success']} false successes, {t['missed_success']} missed)")
         for scenario, f in figures["by_scenario"].items():
@@ -289,18 +292,27 @@ def cmd_eval_judge(args) -> int:
 def cmd_judge_hold(args) -> int:
     prog = "hapticworld eval judge-hold"
     from hw_core.policy.judge_train import JudgeTrainingError, hold_figures
+    from hw_core.policy.tables import PolicyTableError, read_cell
 
     files = [f for path in args.paths for f in (sorted(path.rglob("*.jsonl")) if path.is_dir() else [path])]
     missing = [str(f) for f in files if not f.is_file()]
     if missing or not files:
         return _error(prog, f"no such trial file: {', '.join(missing) or ' '.join(map(str, args.paths))} "
                             f"(`eval policy --world learned --full-rollouts --json` writes them)")
-    trials = []
-    for f in files:
-        for line in f.read_text().splitlines():
-            row = json.loads(line) if line.strip() else {}
-            if row.get("world") == "learned" and "trial" in row:
-                trials.append(row)
+    try:
+        cells = [c for c in (read_cell(f) for f in files) if c.world == "learned"]
+    except PolicyTableError as exc:
+        return _error(prog, str(exc))
+    tasks = sorted({c.task for c in cells})
+    if len(tasks) > 1:
+        return _error(prog, f"trials of several tasks ({', '.join(tasks)}): a hold is one task's judge's; name one "
+                            f"task's cells")
+    # A trial that stopped at the judge's verdict kept no frames after it: a longer hold would
+    # read it as a failure.
+    stopped = [str(c.path) for c in cells if not all(t.get("full_rollout") for t in c.rows)]
+    if stopped:
+        return _error(prog, f"{', '.join(stopped)}: trials not run to the cap; run them with --full-rollouts")
+    trials = [t for c in cells for t in c.rows]
     try:
         holds = sorted({int(h) for h in args.holds.split(",")})
         if holds[0] < 1:
@@ -313,8 +325,9 @@ def cmd_judge_hold(args) -> int:
         return _error(prog, str(exc))
     best = max(rows, key=lambda r: (r["balanced_accuracy"], -r["hold_frames"]))
     if args.json:
-        print(json.dumps({"files": [str(f) for f in files], "threshold": args.threshold, "holds": rows,
-                          "best_hold_frames": best["hold_frames"]}))
+        finite = [{k: (None if isinstance(v, float) and v != v else v) for k, v in r.items()} for r in rows]
+        print(json.dumps({"files": [str(f) for f in files], "task": tasks[0], "threshold": args.threshold,
+                          "holds": finite, "best_hold_frames": best["hold_frames"]}, allow_nan=False))
         return 0
     print(f"{rows[0]['trials']} trials inside the model from {len(files)} files, {rows[0]['replay_successes']} "
           f"succeeding when their commands are replayed in physics; threshold {args.threshold}")

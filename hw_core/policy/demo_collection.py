@@ -175,7 +175,7 @@ class Attempt:
     valid: bool = True               # False: the rig never let the operator try (no RUN, a late start)
     success: bool = False
     end_reason: str = ""
-    first_success_s: float | None = None   # s after the start, the first frame the judge passed
+    first_success_s: float | None = None   # s after the start, the first frame of the judge's passing run
     frames: int = 0                  # predicted frames judged
     p_success_max: float = 0.0
     p_success_first: float = 0.0     # on the first frame (the untouched scene: should be low)
@@ -295,12 +295,14 @@ def summary_table(summary: dict) -> str:
 
 
 def first_success(probabilities, times_s, threshold: float, hold: int = 1) -> float | None:
-    """The time of the frame that completes the first run of `hold` frames whose p(success)
-    reaches the threshold (the judge's rule, judge.first_held), or None."""
+    """The time of the first frame of the first run of `hold` frames whose p(success) reaches
+    the threshold (the judge's rule, judge.first_held: the run makes the success), or None.
+    The run's first frame, not its last: a judge that passes the untouched scene is void
+    (`judge_void`) whatever its hold."""
     from hw_core.policy.judge import first_held
 
     i = first_held(probabilities, threshold, hold)
-    return None if i is None else float(list(times_s)[i])
+    return None if i is None else float(list(times_s)[i - max(1, int(hold)) + 1])
 
 
 def replay_in_physics(task: str, seed: int, actions) -> tuple[bool, int | None]:

@@ -459,12 +459,23 @@ def with_model_rollouts(data: JudgeFrames, model_path: Path | str, cache_dir: Pa
     model_path = Path(model_path)
     if not model_path.is_file():
         raise JudgeDataError(f"{model_path}: no such world model file (--model-rollouts names a model.pt)")
-    digest = hashlib.sha256(model_path.read_bytes()).hexdigest()[:12]
+    from hw_core.model.world_model import read_checkpoint
+
+    size = int(read_checkpoint(model_path)["config"]["autoencoder"]["image_size"])
+    if size != data.frames.shape[1]:
+        raise JudgeDataError(f"{model_path} makes {size}-px frames, the judge's are {data.frames.shape[1]} px: "
+                             f"--image-size must be the model's")
+    key = hashlib.sha256(model_path.read_bytes())
+    for array in (data.commands, data.seeds, data.episode):        # the episodes rolled out, not only their names
+        key.update(np.ascontiguousarray(array).tobytes())
+    digest = key.hexdigest()[:12]
     cached = (Path(cache_dir) / f"{data.task}_s{data.run_seed}_n{len(data.seeds)}_{data.frames.shape[1]}px"
               f"_v{DATA_VERSION}_rollouts_{digest}.npz") if cache_dir is not None else None
     if cached is not None and cached.is_file():
         with np.load(cached, allow_pickle=False) as z:
             rows, frames = z["rows"], z["frames"]
+        if len(rows) != len(frames) or (len(rows) and (rows.min() < 0 or rows.max() >= len(data))):
+            raise JudgeDataError(f"{cached}: rollouts that do not fit these frames: delete the file to make them again")
         if log:
             log(f"judge frames: {cached} (cached rollouts of {model_path})")
     else:

@@ -285,7 +285,7 @@ def evaluate_judge(judge_path: Path | str, data: JudgeFrames, model_path: Path |
         raise JudgeTrainingError(f"{judge_path} judges {judge.cfg.task!r}, the frames are of {data.task!r}")
     report = {"judge": str(judge_path), "judge_step": int(blob.get("step", 0)), "task": data.task,
               "seed": data.run_seed, "seed_role": seed_role(data.task, data.run_seed),
-              "episodes": int(len(data.seeds)), "threshold": judge.cfg.threshold,
+              "episodes": int(len(data.seeds)), "threshold": judge.cfg.threshold, "hold_frames": judge.cfg.hold_frames,
               "physics": figures_of(judge, data), "model": None, "model_path": None}
     if model_path is not None:
         from hw_core.model.world_model import load_world_model

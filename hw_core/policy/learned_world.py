@@ -131,4 +131,4 @@ def run_learned_trial(world: LearnedWorld, runner, seed: int, trial: int = 0, ma
                        sim_s=steps * 0.1, wall_s=time.monotonic() - started, policy=runner.name,
                        replay_success=replayed, max_steps=max_steps, full_rollout=full,
                        instruction=runner.instruction,
-                       judge_p=[None if p is None else round(float(p), 3) for p in judged])
+                       judge_p=[None if p is None else round(float(p), 5) for p in judged])

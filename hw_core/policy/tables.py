@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import json
 import textwrap
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from hw_core.policy.evaluate import MAX_STEPS
@@ -46,6 +46,7 @@ class Cell:
     replay_successes: int | None = None
     policy: str = ""          # the trials' policy, name@step
     max_steps: int | None = None
+    rows: tuple = field(default=(), repr=False, compare=False)   # the trial lines as read
 
     @property
     def trials(self) -> int:
@@ -97,7 +98,7 @@ def read_cell(path: Path | str) -> Cell:
                 seed=int(summary.get("seed", -1)), trial_seeds=tuple(int(t["seed"]) for t in trials),
                 successes=sum(bool(t["success"]) for t in trials), path=path,
                 replay_successes=sum(bool(t["replay_success"]) for t in trials) if replayed else None,
-                policy=policies.pop(), max_steps=max_steps)
+                policy=policies.pop(), max_steps=max_steps, rows=tuple(trials))
 
 
 def read_cells(directory: Path | str) -> dict[str, dict[str, dict[str, Cell]]]:

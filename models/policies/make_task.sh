@@ -60,6 +60,9 @@ cells)
   # WORLDS="learned" scores only the in-model cells of the shipped policies (after a new judge:
   # the physics cells do not read it).
   worlds=" ${WORLDS:-physics learned} "
+  for w in $worlds; do
+    [[ $w == physics || $w == learned ]] || { echo "WORLDS: '$w' is not physics or learned" >&2; exit 2; }
+  done
   for row in fb_on:policy:fb_on fb_off:fb_off:fb_off image_only_fb_off:image_only_fb_off:image_only_fb_off \
              physics:physics:physics image_only:image_only:image_only:models/tiny4v/model.pt; do
     IFS=: read -r run name conf model <<< "$row"
@@ -71,6 +74,7 @@ cells)
           > $here/cells/$conf.physics.jsonl 2> runs/logs/cell_${task}_$conf.physics.err &
     fi
     if [[ $worlds == *" learned "* ]]; then
+      [ -f "$here/$name.pt" ] || { echo "skipping $conf: no $here/$name.pt"; skipped="$skipped $conf"; continue; }
       "$hw" eval policy --policy $here/$name.pt --world learned --task $task --trials 20 --seed 1000 \
           ${model:+--model $model} --full-rollouts --json > $here/cells/$conf.learned.jsonl \
           2> runs/logs/cell_${task}_$conf.learned.err
