@@ -329,7 +329,7 @@ def cmd_judge_hold(args) -> int:
         print(json.dumps({"files": [str(f) for f in files], "task": tasks[0], "threshold": args.threshold,
                           "holds": finite, "best_hold_frames": best["hold_frames"]}, allow_nan=False))
         return 0
-    print(f"{rows[0]['trials']} trials inside the model from {len(files)} files, {rows[0]['replay_successes']} "
+    print(f"{rows[0]['trials']} trials inside the model from {len(cells)} cells, {rows[0]['replay_successes']} "
           f"succeeding when their commands are replayed in physics; threshold {args.threshold}")
     for r in rows:
         print(f"  hold {r['hold_frames']:3d}: balanced accuracy {r['balanced_accuracy']:.3f}, agreement "
