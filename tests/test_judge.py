@@ -147,6 +147,16 @@ def test_figures_as_trials_succeed_at_an_episodes_first_success_frame(trained):
     assert t["judged_successes"] == 3 and t["false_success"] == 1 and t["missed_success"] == 1
     assert t["accuracy"] == pytest.approx(0.5)
 
+    # A set holding another view of every frame (as with_model_rollouts makes): each view of an
+    # episode is a trial of its own, its frames in step order, never joined with the other's.
+    from hw_core.policy.judge_data import _with_frames
+
+    marked = data.frames[data.episode == 2][0]
+    both = _with_frames(data, np.arange(len(data)), np.repeat(marked[None], len(data), axis=0))
+    t2 = figures_of(load_judge(trained)[0], both)["as_trials"]
+    assert t2["frames"] == 8 and t2["success_frames"] == 6
+    assert t2["judged_successes"] == 3                     # the marked view is never judged done
+
 
 def test_eval_judge_reports_per_class_figures_on_physics_and_model_frames(trained, micro_model, tmp_path):
     data = toy_frames(episodes=2, steps=12, seed=3)

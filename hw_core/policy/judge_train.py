@@ -106,10 +106,18 @@ def figures_of(judge: SuccessJudge, data: JudgeFrames, rows: np.ndarray | None =
         by_scenario[str(name)] = Figures.of(truth[mask], verdict[mask]).as_dict()
     # As a trial inside the model reads it: an episode succeeds where the judge has passed
     # `hold_frames` frames in a row, and truly succeeded where success() held at any of the same steps.
+    # A set with other views of its frames (with_model_view, with_model_rollouts: appended after
+    # the physics rows) holds an episode's step more than once; each view is a trial of its own.
+    count: dict = {}
+    view = np.zeros(len(rows), np.int64)                 # 0: the first occurrence of (episode, step)
+    for i, key in enumerate(zip(data.episode[rows].tolist(), data.step[rows].tolist())):
+        view[i] = count.get(key, 0)
+        count[key] = view[i] + 1
     episodes = np.unique(data.episode[rows])
-    truly, judged = np.zeros(len(episodes), bool), np.zeros(len(episodes), bool)
-    for i, e in enumerate(episodes):
-        mine = np.flatnonzero(data.episode[rows] == e)
+    trials = sorted({(int(e), int(v)) for e, v in zip(data.episode[rows], view)})
+    truly, judged = np.zeros(len(trials), bool), np.zeros(len(trials), bool)
+    for i, (e, v) in enumerate(trials):
+        mine = np.flatnonzero((data.episode[rows] == e) & (view == v))
         mine = mine[np.argsort(data.step[rows][mine], kind="stable")]
         truly[i] = truth[mine].any()
         judged[i] = first_held(p[mine], judge.cfg.threshold, judge.cfg.hold_frames) is not None
