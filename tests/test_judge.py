@@ -444,3 +444,17 @@ def test_judge_hold_reads_the_rule_off_saved_trials_by_balanced_accuracy(tmp_pat
     stopped = subprocess.run([sys.executable, "-m", "tools.cli", "eval", "judge-hold", str(cells)],
                              cwd=REPO, capture_output=True, text=True, timeout=120)
     assert stopped.returncode == 2 and "--full-rollouts" in stopped.stderr and "a.learned.jsonl" in stopped.stderr
+
+
+def test_a_world_models_own_judge_is_the_default_inside_it(tmp_path, monkeypatch):
+    import hw_core.paths
+    from hw_core.policy.judge import shipped_judge_path
+
+    monkeypatch.setattr(hw_core.paths, "MODELS", tmp_path)
+    folder = tmp_path / "judges" / "wipe"
+    folder.mkdir(parents=True)
+    (folder / "judge.pt").write_bytes(b"")
+    (folder / "judge_tiny4v.pt").write_bytes(b"")
+    assert shipped_judge_path("wipe") == folder / "judge.pt"
+    assert shipped_judge_path("wipe", "models/tiny4v/model.pt") == folder / "judge_tiny4v.pt"
+    assert shipped_judge_path("wipe", "models/tiny4/model.pt") == folder / "judge.pt"    # none of its own

@@ -223,7 +223,7 @@ def collect_command(args) -> int:
             print(f"hapticworld demos collect: error: --model {args.model}: no such file "
                   f"(a world model's model.pt, e.g. models/tiny4/model.pt)", file=sys.stderr)
             return 2
-    judge_path = args.judge or shipped_judge_path(args.task)
+    judge_path = args.judge or shipped_judge_path(args.task, getattr(args, "model", None))
     if not Path(judge_path).is_file():
         print(f"hapticworld demos collect: error: {missing_judge_message(args.task, judge_path)}", file=sys.stderr)
         return 2

@@ -110,8 +110,12 @@ def cmd_eval_policy(args) -> int:
                "seed": args.seed, "max_steps": args.max_steps, "trials": trials, "successes": successes,
                "success_rate": successes / trials if trials else 0.0}
     if args.world == "learned":
+        from hw_core.policy.evaluate import learned_world_files
+
         summary["replay_successes"] = replayed   # the in-model commands replayed in physics
         summary["full_rollouts"] = args.full_rollouts
+        model_used, judge_used = learned_world_files(args.task, args.model, args.judge)
+        summary["model"], summary["judge"] = str(model_used), str(judge_used)
     print(json.dumps(summary) if args.json else
           f"{args.task} in {args.world}: {successes}/{trials} successes (seed {args.seed})"
           + (f"; their commands in physics: {replayed}/{trials}" if args.world == "learned" else ""), flush=True)
@@ -169,7 +173,8 @@ def build_eval_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", type=Path, metavar="M.pt", help="--world learned: the world model (default: the "
                                                             "task's shipped one, models/*/README.md)")
     p.add_argument("--judge", type=Path, metavar="J.pt", help="--world learned: the success judge (default "
-                                                            "models/judges/<task>/judge.pt)")
+                                                            "models/judges/<task>/judge.pt, or judge_<model>.pt "
+                                                            "where one is shipped for the world model)")
     p.set_defaults(func=cmd_eval_policy)
     return p
 
@@ -245,15 +250,15 @@ def cmd_eval_judge(args) -> int:
     from hw_core.policy.judge_data import JudgeDataError, cached_frames
     from hw_core.policy.judge_train import JudgeTrainingError, evaluate_judge
 
-    judge = args.judge or shipped_judge_path(args.task)
-    if not Path(judge).is_file():
-        return _error(prog, missing_judge_message(args.task, judge))
     model = None
     if not args.no_model:
         try:
             model = args.model or shipped_model_for({args.task}).path
         except NoShippedModel as exc:
             return _error(prog, f"{exc}; or --no-model for the physics frames alone")
+    judge = args.judge or shipped_judge_path(args.task, model)     # the judge of that model's frames, if shipped
+    if not Path(judge).is_file():
+        return _error(prog, missing_judge_message(args.task, judge))
     _set_threads(args.threads)
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     try:

@@ -162,7 +162,7 @@ def learned_world_files(task: str, model=None, judge=None) -> tuple[Path, Path]:
     if not model.is_file():
         raise PolicyEvalError(f"world model {model} does not exist (train one: hapticworld train "
                               f"autoencoder|dynamics, docs/world_model.md)")
-    judge = shipped_judge_path(task) if judge is None else Path(judge)
+    judge = shipped_judge_path(task, model) if judge is None else Path(judge)
     if not judge.is_file():
         raise PolicyEvalError(missing_judge_message(task, judge))
     return model, judge

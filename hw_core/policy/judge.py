@@ -303,11 +303,19 @@ class Figures:
 
 
 # ----------------------------------------------------------------------------- shipped judges
-def shipped_judge_path(task: str) -> Path:
-    """Where the shipped judge of a task lives: models/judges/<task>/judge.pt (its card beside it)."""
+def shipped_judge_path(task: str, model: Path | str | None = None) -> Path:
+    """Where the shipped judge of a task lives: models/judges/<task>/judge.pt (its card beside it).
+    A judge trained on one world model's own frames (`train judge --model-rollouts`) reads that
+    model's frames, not another's: for the world model `model` (models/<name>/model.pt) the
+    task's `judge_<name>.pt` is the judge where it is shipped."""
     from hw_core.paths import MODELS
 
-    return MODELS / "judges" / task / "judge.pt"
+    folder = MODELS / "judges" / task
+    if model is not None:
+        matched = folder / f"judge_{Path(model).parent.name}.pt"
+        if matched.is_file():
+            return matched
+    return folder / "judge.pt"
 
 
 def train_command(task: str) -> str:
