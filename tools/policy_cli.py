@@ -73,7 +73,7 @@ def cmd_train_policy(args) -> int:
 def cmd_eval_policy(args) -> int:
     prog = "hapticworld eval policy"
     from hw_core.policy.checkpoint import PolicyFileError
-    from hw_core.policy.evaluate import PolicyEvalError, evaluate_policy
+    from hw_core.policy.evaluate import PolicyEvalError, evaluate_policy, learned_world_files
     from hw_core.policy.judge import JudgeFileError
 
     from hw_core.policy.checkpoint import shipped_policy_path
@@ -87,6 +87,8 @@ def cmd_eval_policy(args) -> int:
                                 f"--policy CKPT (hapticworld train policy writes <out>/policy.pt)")
     successes = trials = replayed = 0
     try:
+        if args.world == "learned":      # resolved once: the trials run them, the summary names them
+            args.model, args.judge = learned_world_files(args.task, args.model, args.judge)
         for result in evaluate_policy(args.policy, args.task, world=args.world, trials=args.trials,
                                       seed=args.seed, max_steps=args.max_steps, device=args.device,
                                       threads=args.threads, model=args.model, judge=args.judge,
@@ -110,12 +112,9 @@ def cmd_eval_policy(args) -> int:
                "seed": args.seed, "max_steps": args.max_steps, "trials": trials, "successes": successes,
                "success_rate": successes / trials if trials else 0.0}
     if args.world == "learned":
-        from hw_core.policy.evaluate import learned_world_files
-
         summary["replay_successes"] = replayed   # the in-model commands replayed in physics
         summary["full_rollouts"] = args.full_rollouts
-        model_used, judge_used = learned_world_files(args.task, args.model, args.judge)
-        summary["model"], summary["judge"] = str(model_used), str(judge_used)
+        summary["model"], summary["judge"] = str(args.model), str(args.judge)
     print(json.dumps(summary) if args.json else
           f"{args.task} in {args.world}: {successes}/{trials} successes (seed {args.seed})"
           + (f"; their commands in physics: {replayed}/{trials}" if args.world == "learned" else ""), flush=True)

@@ -302,7 +302,7 @@ def first_success(probabilities, times_s, threshold: float, hold: int = 1) -> fl
     from hw_core.policy.judge import first_held
 
     i = first_held(probabilities, threshold, hold)
-    return None if i is None else float(list(times_s)[i - max(1, int(hold)) + 1])
+    return None if i is None else float(list(times_s)[i - hold + 1])
 
 
 def replay_in_physics(task: str, seed: int, actions) -> tuple[bool, int | None]:

@@ -56,6 +56,10 @@ class JudgeConfig:
     reference: bool = False                       # each frame is read beside the episode's first
     objects: int = 1                              # one logit per object; the verdict reads the target's
 
+    def __post_init__(self):
+        if int(self.hold_frames) < 1:
+            raise ValueError(f"hold_frames must be ≥ 1, not {self.hold_frames}")
+
     def to_dict(self) -> dict:
         d = asdict(self)
         d["widths"] = list(self.widths)
@@ -224,7 +228,7 @@ def first_held(probabilities, threshold: float, hold: int = 1) -> int | None:
     run = 0
     for i, p in enumerate(probabilities):
         run = run + 1 if p >= threshold else 0
-        if run >= max(1, int(hold)):
+        if run >= hold:
             return i
     return None
 

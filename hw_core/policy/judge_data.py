@@ -450,17 +450,15 @@ def with_model_rollouts(data: JudgeFrames, model_path: Path | str, cache_dir: Pa
     judge` scores a judge), each predicted frame labelled by physics's `success()` at its step.
     A judge trained on these learns what the model's frames show of success, including what
     they show only indirectly (the arm's pose where the model has lost the object). The
-    rollouts are kept in `cache_dir`, named by the model file's content, so a resumed or
-    repeated training skips them."""
+    rollouts are kept in `cache_dir`, named by the model file's and the episodes' content, so a
+    resumed or repeated training skips them."""
     import hashlib
 
-    from hw_core.model.world_model import load_world_model
+    from hw_core.model.world_model import load_world_model, read_checkpoint
 
     model_path = Path(model_path)
     if not model_path.is_file():
         raise JudgeDataError(f"{model_path}: no such world model file (--model-rollouts names a model.pt)")
-    from hw_core.model.world_model import read_checkpoint
-
     size = int(read_checkpoint(model_path)["config"]["autoencoder"]["image_size"])
     if size != data.frames.shape[1]:
         raise JudgeDataError(f"{model_path} makes {size}-px frames, the judge's are {data.frames.shape[1]} px: "

@@ -271,8 +271,7 @@ def hold_figures(trials: list[dict], holds, threshold: float = 0.5) -> list[dict
     truth = np.array([bool(t["replay_success"]) for t in kept])
     rows = []
     for hold in holds:
-        judged = np.array([first_held([p for p in t["judge_p"] if p is not None], threshold, hold) is not None
-                           for t in kept])
+        judged = np.array([first_held(t["judge_p"], threshold, hold) is not None for t in kept])
         f = Figures.of(truth, judged).as_dict()
         rates = [r for r in (f["recall_success"], f["recall_not_success"]) if r == r]   # a class may be absent
         rows.append({"hold_frames": int(hold), "trials": len(kept), "judged_successes": int(judged.sum()),

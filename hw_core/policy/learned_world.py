@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from hw_core.policy.judge import JudgeScene, load_judge
+from hw_core.policy.judge import JudgeScene, first_held, load_judge
 from hw_core.policy.judge_data import RENDER_SIZE, camera_view
 
 
@@ -55,8 +55,7 @@ class LearnedWorld:
         self.model_id = f"{Path(model_path).parent.name}/{Path(model_path).name}@{model.step}"
         self.obs: Observation | None = None
         self.judge_scene = JudgeScene()
-        self.last_probability: float | None = None   # the judge's p(success) of the newest frame
-        self._held = 0                               # frames in a row judged done
+        self.probabilities: list[float] = []         # the judge's p(success) of this trial's frames so far
 
     def reset(self, seed: int) -> Observation:
         sim_obs = self.sim.reset(seed)
@@ -69,7 +68,7 @@ class LearnedWorld:
             sim_obs = self.sim.step(hold)
         self.runner.set_context(np.stack(frames), np.tile(hold.astype(np.float32), (context, 1)))
         self.judge_scene = JudgeScene(reference=frames[0], target=self.task.target_object)
-        self.last_probability, self._held = None, 0
+        self.probabilities = []
         return self.step(hold)
 
     def step(self, command) -> Observation:
@@ -90,11 +89,12 @@ class LearnedWorld:
         return self.judge.probability(self.obs.frame, self.judge_scene)
 
     def success(self) -> bool:
-        """Whether the judge has now passed `hold_frames` frames in a row (judge.first_held's
-        rule); called once per frame."""
-        self.last_probability = self.success_probability()
-        self._held = self._held + 1 if self.last_probability >= self.judge.cfg.threshold else 0
-        return self._held >= max(1, self.judge.cfg.hold_frames)
+        """Whether the newest frame completes a run of `hold_frames` frames judged done
+        (judge.first_held's rule over the newest frames); called once per frame."""
+        self.probabilities.append(self.success_probability())
+        hold = self.judge.cfg.hold_frames
+        return len(self.probabilities) >= hold and first_held(self.probabilities[-hold:],
+                                                              self.judge.cfg.threshold, hold) is not None
 
     def close(self) -> None:
         self.sim.close()
@@ -116,19 +116,18 @@ def run_learned_trial(world: LearnedWorld, runner, seed: int, trial: int = 0, ma
     runner.reset()
     runner.instruct(world.task.instruction)
     success_step = 0 if world.success() else None
-    steps, commands, judged = 0, [], [world.last_probability]
+    steps, commands = 0, []
     with torch.inference_mode():
         while (full or success_step is None) and steps < max_steps:
             commands.append(runner.step(obs.frame, obs.q, obs.tau))
             obs = world.step(commands[-1])
             steps += 1
-            if world.success() and success_step is None:
+            if world.success() and success_step is None:       # judged every frame: judge_p keeps them all
                 success_step = steps
-            judged.append(world.last_probability)
     replayed = world.replay_in_physics(seed, commands)
     return TrialResult(trial=trial, seed=seed, task=world.task.name, world="learned",
                        success=success_step is not None, steps=steps, success_step=success_step,
                        sim_s=steps * 0.1, wall_s=time.monotonic() - started, policy=runner.name,
                        replay_success=replayed, max_steps=max_steps, full_rollout=full,
                        instruction=runner.instruction,
-                       judge_p=[None if p is None else round(float(p), 5) for p in judged])
+                       judge_p=[round(float(p), 5) for p in world.probabilities])
