@@ -6,7 +6,7 @@
     hapticworld train dynamics    --data DIR --init M --head-only [--torque-hidden W]  (refit its torque head)
     hapticworld train head        --data DIR --init M --out DIR [--episodes 240]  (fit the head on the model's rollouts)
     hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes held-out|val|all]
-    hapticworld baseline --data TRAIN_DIR --eval DIR [--history 8] [--json] [--save FILE]   (commands-only torque)
+    hapticworld baseline --data TRAIN_DIR --eval DIR [--history 8] [--frames F] [--json] [--save FILE]   (commands-only torque)
 
 Several GPUs (or CPU processes): `torchrun --nproc-per-node N -m tools.cli train dynamics …`.
 """
@@ -92,7 +92,8 @@ def cmd_baseline(args) -> int:
     try:
         result = command_baseline(args.data, args.eval, history=args.history, steps=args.steps, hidden=args.hidden,
                                   episodes=args.episodes, cache_dir=args.cache_dir,  # progress on stderr, --json on stdout
-                                  save=args.save, free_motion_dir=args.free_motion, load=args.load)
+                                  save=args.save, free_motion_dir=args.free_motion, load=args.load,
+                                  frames=args.frames)
     except (DatasetError, EvaluationError, ModelFileError) as exc:
         return _error(str(exc))
     print(json.dumps(result) if args.json else format_baseline(result))
@@ -190,6 +191,9 @@ def register(sub) -> None:
     base.add_argument("--history", type=int, default=8, metavar="N", help="commands per step's features (default 8)")
     base.add_argument("--steps", type=int, default=6000, metavar="N", help="optimiser steps (default 6000)")
     base.add_argument("--hidden", type=int, default=256, metavar="W", help="MLP width (default 256)")
+    base.add_argument("--frames", type=int, default=0, metavar="F",
+                      help="also read the F recorded frames before each step through a small CNN (default 0: "
+                           "commands only): what the frames tell beyond the commands, re-anchored every step")
     base.add_argument("--save", type=Path, metavar="FILE", help="keep the trained baseline (for eval probe --baseline)")
     base.add_argument("--free-motion", type=Path, metavar="DIR",
                       help="the --eval episodes' free-motion replays (as for eval): adds the contact-torque error")

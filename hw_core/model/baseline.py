@@ -1,6 +1,6 @@
 """The commands-only torque baseline: what the leader's commands alone tell about the torque.
 
-    hapticworld baseline --data TRAIN_DIR --eval HELDOUT_DIR [--history 8] [--steps 6000] [--json] [--save FILE]
+    hapticworld baseline --data TRAIN_DIR --eval HELDOUT_DIR [--history 8] [--frames F] [--steps 6000] [--json] [--save FILE]
     hapticworld baseline --load FILE --eval HELDOUT_DIR [--json]            (score a saved baseline)
 
 An MLP from a step's command features — the world model's own (dynamics.command_features:
@@ -13,6 +13,12 @@ way to see how much command history a task's torque needs.
 
 `--save FILE` keeps the trained MLP (`CommandBaseline`: weights, normalisation, history), so
 the probes (`hapticworld eval probe --baseline FILE`) can run the very control that was scored.
+
+`--frames 2` is the other reference: the same MLP that also reads the two *recorded* frames
+before each step through a small CNN (what a world model has in its context when it makes
+that step). It is not a world model — it is re-anchored on the real frames at every step —
+but it says how much of the torque the frames at this resolution tell beyond the commands:
+the most a torque readout from the scene could gain if the model's own frames were perfect.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from hw_core.model.config import ModelConfig, TrainConfig, get_config
 from hw_core.model.dataset import PlayDataset
 from hw_core.model.evaluate import CONTACT_MIN_PEAK_NM, EvaluationError, free_motion_replays, torque_figures
 from hw_core.model.progress import ProgressBar
+from hw_core.model.seeds import held_out_names
 from hw_core.model.dynamics import command_features
 from hw_core.model.train import episode_command_features, learning_rate_factor
 from hw_core.model.world_model import ModelFileError
@@ -39,25 +46,59 @@ class CommandBaseline(nn.Module):
     """The trained commands-only MLP with what it needs to run on raw commands: the
     normalisation of its training set and its command history."""
 
-    def __init__(self, history: int, hidden: int, rate_hz: float, norm_stats: dict | None = None):
+    def __init__(self, history: int, hidden: int, rate_hz: float, norm_stats: dict | None = None, frames: int = 0):
         super().__init__()
-        self.history, self.hidden, self.rate_hz = history, hidden, rate_hz
-        self.net = mlp([8 * history, hidden, hidden, 8])
+        self.history, self.hidden, self.rate_hz, self.frames = history, hidden, rate_hz, frames
+        # With frames: the F recorded frames before the step, stacked (3F channels), to a 4×4×64
+        # map whatever the image size, flattened beside the command features.
+        self.frame_encoder = None
+        if frames:
+            self.frame_encoder = nn.Sequential(
+                nn.Conv2d(3 * frames, 32, 4, 2, 1), nn.SiLU(), nn.Conv2d(32, 64, 4, 2, 1), nn.SiLU(),
+                nn.Conv2d(64, 64, 4, 2, 1), nn.SiLU(), nn.AdaptiveAvgPool2d(4), nn.Flatten())
+        self.net = mlp([8 * history + (FRAME_FEATURES if frames else 0), hidden, hidden, 8])
         for key in ("action_mean", "action_std", "tau_mean", "tau_std"):
             value = torch.zeros(8) if norm_stats is None else torch.as_tensor(np.asarray(norm_stats[key]), dtype=torch.float32)
             self.register_buffer(key, value.clone())
 
     @property
     def parameter_count(self) -> int:
-        return sum(p.numel() for p in self.net.parameters())
+        return sum(p.numel() for p in self.parameters())
+
+    def forward(self, command_features: torch.Tensor, images: torch.Tensor | None = None) -> torch.Tensor:
+        """command_features (N, 8·history); images (N, 3·frames, S, S) in [0, 1] → normalised τ (N, 8)."""
+        if self.frame_encoder is None:
+            return self.net(command_features)
+        return self.net(torch.cat([self.frame_encoder(images), command_features], dim=1))
 
     @torch.no_grad()
-    def predict(self, actions: np.ndarray) -> np.ndarray:
+    def predict(self, actions: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
         """One episode's commanded positions (n, 8) rad → its torques (n, 8) N·m, each step
-        from its own command history (the episode at rest before its first command)."""
+        from its own command history (the episode at rest before its first command) and, for a
+        baseline that reads frames, the episode's recorded frames (n, S, S, 3) BGR uint8."""
         a = (torch.as_tensor(np.asarray(actions, np.float32)) - self.action_mean) / self.action_std
         x = command_features(a, self.history, self.rate_hz)
-        return (self.net(x) * self.tau_std + self.tau_mean).numpy().astype(np.float64)
+        if self.frame_encoder is None:
+            return (self.net(x) * self.tau_std + self.tau_mean).numpy().astype(np.float64)
+        if frames is None or len(frames) != len(actions):
+            raise ValueError(f"this baseline reads the {self.frames} recorded frames before each step: give the "
+                             f"episode's frames ({len(actions)}), not {None if frames is None else len(frames)}")
+        pixels = torch.from_numpy(np.ascontiguousarray(frames))
+        rows = torch.arange(len(actions))
+        out = [self(x[chunk], frame_stack(pixels, chunk, torch.zeros_like(chunk), self.frames))
+               for chunk in rows.split(512)]
+        return (torch.cat(out) * self.tau_std + self.tau_mean).numpy().astype(np.float64)
+
+
+FRAME_FEATURES = 64 * 4 * 4
+
+
+def frame_stack(pixels: torch.Tensor, rows: torch.Tensor, episode_starts: torch.Tensor, frames: int) -> torch.Tensor:
+    """The `frames` frames before each row, oldest first, never before its episode's first
+    (repeated there, as a world model's context is at an episode's start): pixels (N, S, S, 3)
+    uint8 → (len(rows), 3·frames, S, S) float in [0, 1]."""
+    before = [torch.maximum(rows - k, episode_starts) for k in range(frames, 0, -1)]
+    return torch.cat([pixels[i].permute(0, 3, 1, 2) for i in before], dim=1).float() / 255
 
 
 def save_baseline(baseline: CommandBaseline, path: Path | str) -> Path:
@@ -65,7 +106,7 @@ def save_baseline(baseline: CommandBaseline, path: Path | str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     torch.save({"format": BASELINE_FORMAT, "history": baseline.history, "hidden": baseline.hidden,
-                "rate_hz": baseline.rate_hz, "state_dict": baseline.state_dict()}, tmp)
+                "rate_hz": baseline.rate_hz, "frames": baseline.frames, "state_dict": baseline.state_dict()}, tmp)
     tmp.replace(path)
     return path
 
@@ -81,7 +122,8 @@ def load_baseline(path: Path | str) -> CommandBaseline:
         raise ModelFileError(f"baseline file {path} cannot be read: {exc}") from None
     if not isinstance(payload, dict) or payload.get("format") != BASELINE_FORMAT:
         raise ModelFileError(f"{path} is not a HapticWorld commands-only baseline file")
-    baseline = CommandBaseline(int(payload["history"]), int(payload["hidden"]), float(payload["rate_hz"]))
+    baseline = CommandBaseline(int(payload["history"]), int(payload["hidden"]), float(payload["rate_hz"]),
+                               frames=int(payload.get("frames", 0)))   # files before --frames read none
     baseline.load_state_dict(payload["state_dict"])
     return baseline.eval()
 
@@ -97,12 +139,15 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
                      final_lr_fraction: float = 0.02, episodes: str = "all",
                      cfg: ModelConfig | None = None, cache_dir: Path | str | None = None, seed: int = 0,
                      show_progress: bool = True, save: Path | str | None = None,
-                     free_motion_dir: Path | str | None = None, load: Path | str | None = None) -> dict:
+                     free_motion_dir: Path | str | None = None, load: Path | str | None = None,
+                     frames: int = 0) -> dict:
     """Fit the baseline on TRAIN_DIR's training split, score it on EVAL_DIR; the figures as a
     dict (and the trained baseline in `save`, if given). With `load`, no training: the saved
     baseline is scored (train_dir is then not read)."""
     if history < 1 or steps < 1:
         raise EvaluationError(f"--history {history} and --steps {steps} must both be ≥ 1")
+    if not 0 <= frames <= 8:
+        raise EvaluationError(f"--frames {frames}: the recorded frames read before each step, 0 (commands only) to 8")
     if episodes not in ("val", "all"):
         raise EvaluationError(f"--episodes {episodes!r}: use val or all")
     cfg = cfg or get_config("tiny")  # only its data layout: topics, rate, window
@@ -116,10 +161,32 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     if load is not None:
         baseline = load_baseline(load)
         figures = score_baseline(baseline, held, names, free, cfg.window - 1)
-        return {"baseline": "commands", "history": baseline.history, "hidden": baseline.hidden,
+        return {"baseline": _kind(baseline.frames), "frames": baseline.frames, "history": baseline.history,
+                "hidden": baseline.hidden,
                 "parameters": baseline.parameter_count, "loaded": str(load), "data": str(eval_dir),
                 "episodes": len(names), "episode_split": episodes, **figures}
     train = PlayDataset.from_directory(train_dir, cfg.data, cfg.image_size, cache_dir)
+    held_out = held_out_names(train.names)
+    if held_out:
+        raise EvaluationError(f"--data {train_dir}: {len(held_out)} episode(s) of development or test seeds, e.g. "
+                              f"{held_out[0]}: a control must not train on them either (seed roles: "
+                              f"hw_core/model/seeds.py); train on a folder of training seeds only")
+    baseline = fit_baseline(train, history=history, hidden=hidden, steps=steps, batch_size=batch_size, lr=lr,
+                            final_lr_fraction=final_lr_fraction, seed=seed, frames=frames, show_progress=show_progress)
+    figures = score_baseline(baseline, held, names, free, cfg.window - 1)
+    if save is not None:
+        save_baseline(baseline, save)
+    return {"baseline": _kind(frames), "frames": frames, "history": history, "hidden": hidden,
+            "parameters": baseline.parameter_count,
+            "saved": None if save is None else str(save), "steps": steps, "train_data": str(train_dir),
+            "train_episodes": len(train.train_names), "data": str(eval_dir), "episodes": len(names),
+            "episode_split": episodes, **figures}
+
+
+def fit_baseline(train: PlayDataset, *, history: int = 8, hidden: int = 256, steps: int = 6000,
+                 batch_size: int = 256, lr: float = 1e-3, final_lr_fraction: float = 0.02, seed: int = 0,
+                 frames: int = 0, show_progress: bool = False) -> CommandBaseline:
+    """The baseline fitted on the training split of a play set (its normalisation too)."""
     norm = train.normalisation()
     rows = torch.from_numpy(train.rows("train"))
     x = command_features_of(train, norm, history)
@@ -127,9 +194,10 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
 
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
-    baseline = CommandBaseline(history, hidden, cfg.data.rate_hz, norm.as_dict())
-    net = baseline.net
-    optimizer = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
+    baseline = CommandBaseline(history, hidden, train.data_cfg.rate_hz, norm.as_dict(), frames=frames)
+    pixels = torch.from_numpy(train.frames) if frames else None
+    episode_starts = torch.from_numpy(np.repeat(train.starts, train.lengths))   # each row's episode's first row
+    optimizer = torch.optim.AdamW(baseline.parameters(), lr=lr, weight_decay=1e-4)
     # Annealed as the world model's final runs are, so that the control is as well trained.
     schedule = TrainConfig(lr=lr, warmup_steps=1, final_lr_fraction=final_lr_fraction)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, learning_rate_factor(schedule, 0, steps))
@@ -137,7 +205,8 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     running, count = 0.0, 0
     for step in range(1, steps + 1):
         batch = rows[torch.randint(0, len(rows), (batch_size,), generator=generator)]
-        loss = nn.functional.mse_loss(net(x[batch]), y[batch])
+        images = frame_stack(pixels, batch, episode_starts[batch], frames) if frames else None
+        loss = nn.functional.mse_loss(baseline(x[batch], images), y[batch])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -149,14 +218,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     if progress:
         progress.close()
 
-    baseline.eval()
-    figures = score_baseline(baseline, held, names, free, cfg.window - 1)
-    if save is not None:
-        save_baseline(baseline, save)
-    return {"baseline": "commands", "history": history, "hidden": hidden, "parameters": baseline.parameter_count,
-            "saved": None if save is None else str(save), "steps": steps, "train_data": str(train_dir),
-            "train_episodes": len(train.train_names), "data": str(eval_dir), "episodes": len(names),
-            "episode_split": episodes, **figures}
+    return baseline.eval()
 
 
 def score_baseline(baseline: CommandBaseline, held: PlayDataset, names: list[str], free: PlayDataset | None,
@@ -167,7 +229,7 @@ def score_baseline(baseline: CommandBaseline, held: PlayDataset, names: list[str
     for name in names:
         k = held.episode_index(name)
         rows_k = slice(held.starts[k], held.starts[k] + held.lengths[k])
-        tau_hat = baseline.predict(held.actions[rows_k])
+        tau_hat = baseline.predict(held.actions[rows_k], held.frames[rows_k] if baseline.frames else None)
         tau_hat[:context] = np.nan  # the steps `eval` does not predict either
         series.append((held.torques[rows_k], tau_hat))
         if free is not None:
@@ -181,10 +243,16 @@ def score_baseline(baseline: CommandBaseline, held: PlayDataset, names: list[str
     return figures
 
 
+def _kind(frames: int) -> str:
+    return f"commands and {frames} recorded frames" if frames else "commands"
+
+
 def format_baseline(result: dict) -> str:
     trained = (f"loaded from {result['loaded']}" if "loaded" in result else
                f"{result['steps']} steps, {result['train_episodes']} training episodes of {result['train_data']}")
-    lines = [f"commands-only MLP (history {result['history']}, {trained})",
+    what = (f"commands + {result['frames']} recorded frames before each step (re-anchored every step: a reference, "
+            f"not a world model)" if result.get("frames") else "commands-only")
+    lines = [f"{what} MLP (history {result['history']}, {trained})",
              f"  held-out episodes      {result['episodes']} ({result['episode_split']}) of {result['data']}",
              f"  torque RMSE            {result['torque_rmse_nm']:.3f} N·m",
              f"  normalised RMSE (mean) {result['torque_nrmse_mean_pct']:.2f} % over 8 joints, "
@@ -199,5 +267,6 @@ def format_baseline(result: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["CommandBaseline", "command_baseline", "score_baseline", "command_features_of", "format_baseline", "load_baseline",
+__all__ = ["CommandBaseline", "command_baseline", "fit_baseline", "frame_stack", "score_baseline", "command_features_of",
+           "format_baseline", "load_baseline",
            "save_baseline"]

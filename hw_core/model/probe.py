@@ -127,6 +127,10 @@ def baseline_predictor(path_or_baseline) -> Predictor:
         baseline, name = load_baseline(path_or_baseline), str(path_or_baseline)
     else:
         baseline, name = path_or_baseline, type(path_or_baseline).__name__
+    if getattr(baseline, "frames", 0):
+        raise EvaluationError(f"{name} reads the recorded frames before every step (hapticworld baseline --frames): "
+                              f"the probes roll a predictor out from its first frames; give a commands-only "
+                              f"baseline (made without --frames)")
     return Predictor("baseline", name, lambda episode: np.asarray(baseline.predict(episode["actions"]), float))
 
 
