@@ -55,10 +55,15 @@ def test_train_both_stages_resume_and_eval(workspace, capsys):
     # Fine-tuning: a new run from the model file's weights and normalisation, step count from 0.
     tuned = root / "tuned"
     assert run(["train", "dynamics", "--data", str(data), "--out", str(tuned), "--cache-dir", str(cache),
-                "--init", str(out / "model.pt"), "--steps", "2"]) == 0
+                "--init", str(out / "model.pt"), "--steps", "2", "--lr", "2e-4"]) == 0
     assert "fine-tuning" in capsys.readouterr().err
     start, finetuned = read_checkpoint(out / "model.pt"), read_checkpoint(tuned / "dynamics.pt")
-    assert finetuned["step"] == 2 and finetuned["config"] == start["config"]
+    assert finetuned["step"] == 2
+    # the shapes are the model's; how it trained is this run's own, as its flags said
+    assert {k: v for k, v in finetuned["config"].items() if k != "train_dynamics"} == \
+        {k: v for k, v in start["config"].items() if k != "train_dynamics"}
+    assert start["config"]["train_dynamics"]["steps"] == 6
+    assert finetuned["config"]["train_dynamics"]["steps"] == 2 and finetuned["config"]["train_dynamics"]["lr"] == 2e-4
     assert finetuned["normalisation"] == start["normalisation"]
     assert all(torch.equal(start["state_dict"][k], v)  # the frozen autoencoder is the model's own
                for k, v in finetuned["state_dict"].items() if k.startswith("autoencoder."))

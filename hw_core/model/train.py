@@ -550,6 +550,9 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
     if final_lr_fraction is not None:
         train_cfg = dataclasses.replace(train_cfg, final_lr_fraction=final_lr_fraction)
     steps = steps or train_cfg.steps
+    # The model file records how this run trained (its flags, not the preset's defaults).
+    train_cfg = dataclasses.replace(train_cfg, steps=steps)
+    cfg = dataclasses.replace(cfg, **{"train_autoencoder" if stage == "autoencoder" else "train_dynamics": train_cfg})
 
     # Rank 0 builds the cache first so that ranks never write it at once.
     dataset = None
