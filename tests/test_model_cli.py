@@ -320,6 +320,33 @@ def test_commands_only_baseline_learns_the_servo_torque(workspace, tmp_path, cap
     assert "--history 0" in capsys.readouterr().err
 
 
+def test_the_frames_baseline_reads_a_world_models_own_frames_as_eval_rolls_it_out(workspace, tmp_path, capsys):
+    """`baseline --frames F --on-model-frames M`: the same baseline scored on the recorded frames
+    and on M's rollouts (segments and whole episodes), with the figures of each."""
+    root, data, _ = workspace
+    model = root / "out" / "model.pt"                 # test_train_both_stages_resume_and_eval's micro model
+    held = write_play_directory(tmp_path / "held", count=1, seconds=4.0)
+    common = ["--eval", str(held), "--cache-dir", str(root / "cache"), "--json"]
+    assert run(["baseline", "--data", str(data), *common, "--frames", "2", "--steps", "30", "--hidden", "32",
+                "--on-model-frames", str(model), "--segment", "10", "--save", str(tmp_path / "b.pt")]) == 0
+    result = json.loads(capsys.readouterr().out)
+    own = result["on_model_frames"]
+    assert own["model"] == str(model) and own["segment"] == 10
+    for kind in ("segments", "whole_episodes"):
+        assert np.isfinite(own[kind]["torque_rmse_nm"]) and len(own[kind]["torque_nrmse_per_joint_pct"]) == 8
+    # the model's frames are not the recorded ones, so the torque read off them differs
+    assert own["segments"]["torque_rmse_nm"] != pytest.approx(result["torque_rmse_nm"], rel=1e-6)
+    # a baseline trained at the model's frame size (32 px here) is scored again at it
+    assert run(["baseline", "--load", str(tmp_path / "b.pt"), *common, "--on-model-frames", str(model),
+                "--segment", "10", "--no-whole"]) == 0
+    again = json.loads(capsys.readouterr().out)["on_model_frames"]
+    assert "whole_episodes" not in again
+    assert again["segments"]["torque_rmse_nm"] == pytest.approx(own["segments"]["torque_rmse_nm"], rel=1e-5)
+    # a commands-only baseline has no frames to read
+    assert run(["baseline", "--data", str(data), *common, "--steps", "5", "--on-model-frames", str(model)]) == 2
+    assert "--frames F" in capsys.readouterr().err
+
+
 def test_the_shipped_cards_name_their_tasks():
     from hw_core.model.shipped import NoShippedModel, card_tasks, shipped_model_for, shipped_models
 

@@ -93,7 +93,8 @@ def cmd_baseline(args) -> int:
         result = command_baseline(args.data, args.eval, history=args.history, steps=args.steps, hidden=args.hidden,
                                   episodes=args.episodes, cache_dir=args.cache_dir,  # progress on stderr, --json on stdout
                                   save=args.save, free_motion_dir=args.free_motion, load=args.load,
-                                  frames=args.frames)
+                                  frames=args.frames, on_model_frames=args.on_model_frames, segment=args.segment,
+                                  whole_episodes=args.whole)
     except (DatasetError, EvaluationError, ModelFileError) as exc:
         return _error(str(exc))
     print(json.dumps(result) if args.json else format_baseline(result))
@@ -194,6 +195,13 @@ def register(sub) -> None:
     base.add_argument("--frames", type=int, default=0, metavar="F",
                       help="also read the F recorded frames before each step through a small CNN (default 0: "
                            "commands only): what the frames tell beyond the commands, re-anchored every step")
+    base.add_argument("--on-model-frames", type=Path, metavar="M",
+                      help="also score the frames baseline on world model M's own rolled-out frames (as eval "
+                           "rolls it out): how much of what the frames tell the model's frames keep")
+    base.add_argument("--segment", type=int, default=50, metavar="N",
+                      help="with --on-model-frames: steps per rollout segment (default 50)")
+    base.add_argument("--whole", action=argparse.BooleanOptionalAction, default=True,
+                      help="with --on-model-frames: also whole episodes, never re-anchored (default: yes)")
     base.add_argument("--save", type=Path, metavar="FILE", help="keep the trained baseline (for eval probe --baseline)")
     base.add_argument("--free-motion", type=Path, metavar="DIR",
                       help="the --eval episodes' free-motion replays (as for eval): adds the contact-torque error")

@@ -37,7 +37,7 @@ from hw_core.model.progress import ProgressBar
 from hw_core.model.seeds import held_out_names
 from hw_core.model.dynamics import command_features
 from hw_core.model.train import episode_command_features, learning_rate_factor
-from hw_core.model.world_model import ModelFileError
+from hw_core.model.world_model import ModelFileError, read_checkpoint
 
 BASELINE_FORMAT = "hapticworld.command_baseline/1"
 
@@ -46,9 +46,11 @@ class CommandBaseline(nn.Module):
     """The trained commands-only MLP with what it needs to run on raw commands: the
     normalisation of its training set and its command history."""
 
-    def __init__(self, history: int, hidden: int, rate_hz: float, norm_stats: dict | None = None, frames: int = 0):
+    def __init__(self, history: int, hidden: int, rate_hz: float, norm_stats: dict | None = None, frames: int = 0,
+                 image_size: int = 0):
         super().__init__()
         self.history, self.hidden, self.rate_hz, self.frames = history, hidden, rate_hz, frames
+        self.image_size = image_size if frames else 0   # the frames' size it was trained on
         # With frames: the F recorded frames before the step, stacked (3F channels), to a 4×4×64
         # map whatever the image size, flattened beside the command features.
         self.frame_encoder = None
@@ -83,6 +85,8 @@ class CommandBaseline(nn.Module):
         if frames is None or len(frames) != len(actions):
             raise ValueError(f"this baseline reads the {self.frames} recorded frames before each step: give the "
                              f"episode's frames ({len(actions)}), not {None if frames is None else len(frames)}")
+        if self.image_size and frames.shape[1:3] != (self.image_size, self.image_size):
+            raise ValueError(f"this baseline reads {self.image_size}-px frames, not {frames.shape[1]}-px ones")
         pixels = torch.from_numpy(np.ascontiguousarray(frames))
         rows = torch.arange(len(actions))
         out = [self(x[chunk], frame_stack(pixels, chunk, torch.zeros_like(chunk), self.frames))
@@ -106,7 +110,8 @@ def save_baseline(baseline: CommandBaseline, path: Path | str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     torch.save({"format": BASELINE_FORMAT, "history": baseline.history, "hidden": baseline.hidden,
-                "rate_hz": baseline.rate_hz, "frames": baseline.frames, "state_dict": baseline.state_dict()}, tmp)
+                "rate_hz": baseline.rate_hz, "frames": baseline.frames, "image_size": baseline.image_size,
+                "state_dict": baseline.state_dict()}, tmp)
     tmp.replace(path)
     return path
 
@@ -123,7 +128,8 @@ def load_baseline(path: Path | str) -> CommandBaseline:
     if not isinstance(payload, dict) or payload.get("format") != BASELINE_FORMAT:
         raise ModelFileError(f"{path} is not a HapticWorld commands-only baseline file")
     baseline = CommandBaseline(int(payload["history"]), int(payload["hidden"]), float(payload["rate_hz"]),
-                               frames=int(payload.get("frames", 0)))   # files before --frames read none
+                               frames=int(payload.get("frames", 0)),   # files before --frames read none
+                               image_size=int(payload.get("image_size", 0)))
     baseline.load_state_dict(payload["state_dict"])
     return baseline.eval()
 
@@ -140,7 +146,8 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
                      cfg: ModelConfig | None = None, cache_dir: Path | str | None = None, seed: int = 0,
                      show_progress: bool = True, save: Path | str | None = None,
                      free_motion_dir: Path | str | None = None, load: Path | str | None = None,
-                     frames: int = 0) -> dict:
+                     frames: int = 0, on_model_frames: Path | str | None = None, segment: int = 50,
+                     whole_episodes: bool = True) -> dict:
     """Fit the baseline on TRAIN_DIR's training split, score it on EVAL_DIR; the figures as a
     dict (and the trained baseline in `save`, if given). With `load`, no training: the saved
     baseline is scored (train_dir is then not read)."""
@@ -148,9 +155,17 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
         raise EvaluationError(f"--history {history} and --steps {steps} must both be ≥ 1")
     if not 0 <= frames <= 8:
         raise EvaluationError(f"--frames {frames}: the recorded frames read before each step, 0 (commands only) to 8")
+    if segment < 1:
+        raise EvaluationError(f"--segment {segment}: the steps of each rollout on the model's frames, ≥ 1")
     if episodes not in ("val", "all"):
         raise EvaluationError(f"--episodes {episodes!r}: use val or all")
-    cfg = cfg or get_config("tiny")  # only its data layout: topics, rate, window
+    if cfg is None and on_model_frames is not None:   # the frames the model makes, at its size
+        cfg = ModelConfig.from_dict(read_checkpoint(on_model_frames)["config"])
+    cfg = cfg or get_config("tiny")  # only its data layout: topics, rate, window (and the frames' size)
+    if load is not None and load_baseline(load).image_size not in (0, cfg.image_size):
+        raise EvaluationError(f"{load} reads {load_baseline(load).image_size}-px frames, these are "
+                              f"{cfg.image_size} px" + (f" ({on_model_frames}'s)" if on_model_frames else "")
+                              + ": score it on the frames it was trained on")
     if load is None and train_dir is None:
         raise EvaluationError("give --data TRAIN_DIR to train the baseline, or --load FILE to score a saved one")
     held = PlayDataset.from_directory(eval_dir, cfg.data, cfg.image_size, cache_dir)
@@ -161,6 +176,9 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     if load is not None:
         baseline = load_baseline(load)
         figures = score_baseline(baseline, held, names, free, cfg.window - 1)
+        if on_model_frames is not None:
+            figures["on_model_frames"] = score_on_model_frames(baseline, on_model_frames, held, names, free,
+                                                               segment, whole_episodes, show_progress)
         return {"baseline": _kind(baseline.frames), "frames": baseline.frames, "history": baseline.history,
                 "hidden": baseline.hidden,
                 "parameters": baseline.parameter_count, "loaded": str(load), "data": str(eval_dir),
@@ -174,6 +192,9 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     baseline = fit_baseline(train, history=history, hidden=hidden, steps=steps, batch_size=batch_size, lr=lr,
                             final_lr_fraction=final_lr_fraction, seed=seed, frames=frames, show_progress=show_progress)
     figures = score_baseline(baseline, held, names, free, cfg.window - 1)
+    if on_model_frames is not None:
+        figures["on_model_frames"] = score_on_model_frames(baseline, on_model_frames, held, names, free,
+                                                           segment, whole_episodes, show_progress)
     if save is not None:
         save_baseline(baseline, save)
     return {"baseline": _kind(frames), "frames": frames, "history": history, "hidden": hidden,
@@ -194,7 +215,8 @@ def fit_baseline(train: PlayDataset, *, history: int = 8, hidden: int = 256, ste
 
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
-    baseline = CommandBaseline(history, hidden, train.data_cfg.rate_hz, norm.as_dict(), frames=frames)
+    baseline = CommandBaseline(history, hidden, train.data_cfg.rate_hz, norm.as_dict(), frames=frames,
+                               image_size=train.frames.shape[1])
     pixels = torch.from_numpy(train.frames) if frames else None
     episode_starts = torch.from_numpy(np.repeat(train.starts, train.lengths))   # each row's episode's first row
     optimizer = torch.optim.AdamW(baseline.parameters(), lr=lr, weight_decay=1e-4)
@@ -243,6 +265,63 @@ def score_baseline(baseline: CommandBaseline, held: PlayDataset, names: list[str
     return figures
 
 
+def score_on_model_frames(baseline: CommandBaseline, model_path: Path | str, held: PlayDataset, names: list[str],
+                          free: PlayDataset | None, segment: int, whole_episodes: bool = True,
+                          show_progress: bool = False) -> dict:
+    """The frames baseline reading a world model's own frames instead of the recorded ones: the
+    model rolled out as `eval` rolls it (segments of `segment` steps from the W-1 recorded frames
+    before each, and whole episodes from the first W-1), each step's torque read off the frames
+    before it, recorded before the rollout's start and the model's own after. Against the same
+    baseline on the recorded frames, how much of what the frames tell about the torque the
+    model's frames keep. Figures as score_baseline's, for "segments" and "whole_episodes"."""
+    from hw_core.model.evaluate import roll_out
+    from hw_core.model.rollout import WorldModelRunner
+    from hw_core.model.world_model import load_world_model
+
+    if not baseline.frames:
+        raise EvaluationError("--on-model-frames scores a baseline that reads frames: train it with --frames F "
+                              "(or --load one that was)")
+    model = load_world_model(model_path).eval()
+    if model.cfg.image_size != baseline.image_size:
+        raise EvaluationError(f"{model_path} makes {model.cfg.image_size}-px frames, the baseline reads "
+                              f"{baseline.image_size}-px ones: train the baseline with --on-model-frames {model_path}")
+    runner = WorldModelRunner(model)
+    context = runner.context_frames
+    kinds = {"segments": segment} | ({"whole_episodes": None} if whole_episodes else {})
+    series = {kind: ([], []) for kind in kinds}
+    progress = ProgressBar(len(names)) if show_progress else None
+    with torch.inference_mode():
+        for index, name in enumerate(names):
+            ep = held.episode(name)
+            frames, actions, n = ep["frames"], ep["actions"], len(ep["frames"])
+            if n <= context:
+                continue
+            latents = runner.encode_frames(frames)
+            for kind, length in kinds.items():
+                length = length or n
+                own = frames.copy()
+                roll_out(runner, latents, frames, actions, length, frames_out=own)
+                tau_hat = np.full((n, 8), np.nan)
+                for start in range(context, n, length):
+                    end = min(start + length, n)
+                    seen = np.concatenate([frames[:start], own[start:end]])   # recorded before the rollout
+                    tau_hat[start:end] = baseline.predict(actions[:end], seen)[start:end]
+                series[kind][0].append((ep["torques"], tau_hat))
+                if free is not None:
+                    free_tau = free.episode(name)["torques"]
+                    series[kind][1].append((ep["torques"] - free_tau, tau_hat - free_tau))
+            if progress:
+                progress.update(index + 1, {})
+    if progress:
+        progress.close()
+    out = {"model": str(model_path), "segment": segment}
+    for kind, (torque, contact) in series.items():
+        out[kind] = torque_figures(torque)
+        if contact:
+            out[kind]["contact"] = torque_figures(contact, CONTACT_MIN_PEAK_NM)
+    return out
+
+
 def _kind(frames: int) -> str:
     return f"commands and {frames} recorded frames" if frames else "commands"
 
@@ -259,6 +338,11 @@ def format_baseline(result: dict) -> str:
              f"{result['torque_nrmse_arm_mean_pct']:.2f} % over the 7 arm joints",
              "  RMSE/peak per joint [%] " + " ".join("n/a" if v is None else f"{v:.2f}"
                                                    for v in result["torque_nrmse_per_joint_pct"])]
+    for kind, figures in (result.get("on_model_frames") or {}).items():
+        if isinstance(figures, dict) and figures:
+            lines.append(f"  on {result['on_model_frames']['model']}'s own frames, {kind.replace('_', ' ')}: "
+                         f"{figures['torque_nrmse_arm_mean_pct']:.2f} % over the 7 arm joints, "
+                         f"RMSE {figures['torque_rmse_nm']:.3f} N·m")
     if "contact" in result:
         c = result["contact"]
         arm = c["torque_nrmse_arm_mean_pct"]

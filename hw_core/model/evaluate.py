@@ -124,12 +124,13 @@ def choose_episodes(dataset: PlayDataset, model, data_dir: Path | str, episodes:
 
 
 def roll_out(runner: WorldModelRunner, latents: torch.Tensor, frames: np.ndarray, actions: np.ndarray,
-             segment: int, psnr_at: dict[int, list] | None = None) -> np.ndarray:
+             segment: int, psnr_at: dict[int, list] | None = None,
+             frames_out: np.ndarray | None = None) -> np.ndarray:
     """Open-loop rollouts of `segment` steps over one episode, each started from the W-1 recorded
     frames before it (latents (n, C, h, w) of its frames (n, H, W, 3); commands (n, 8) rad).
     Returns the predicted torque (n, 8) N·m, NaN where nothing was predicted (the first W-1
     steps, and all of it for a vision-only model); appends frame PSNRs `h` steps into each
-    rollout to psnr_at[h]."""
+    rollout to psnr_at[h]; writes each predicted step's frame to frames_out[k] where given."""
     n, context = len(frames), runner.context_frames
     tau_hat = np.full((n, 8), np.nan)
     for start in range(context, n, segment):
@@ -141,8 +142,10 @@ def roll_out(runner: WorldModelRunner, latents: torch.Tensor, frames: np.ndarray
             latent, tau = runner.step(actions[k])
             if tau is not None:
                 tau_hat[k] = tau
+            if frames_out is not None:
+                frames_out[k] = runner.decode(latent)
             if psnr_at is not None and h in psnr_at:
-                psnr_at[h].append(psnr(runner.decode(latent), frames[k]))
+                psnr_at[h].append(psnr(runner.decode(latent) if frames_out is None else frames_out[k], frames[k]))
     return tau_hat
 
 
