@@ -86,6 +86,14 @@ def test_hapticworld_baseline_frames_trains_scores_and_refuses_what_it_must(tmp_
     assert run(["baseline", "--load", str(tmp_path / "b.pt"), *common]) == 0   # scored again, with its frames
     assert json.loads(capsys.readouterr().out)["torque_rmse_nm"] == pytest.approx(result["torque_rmse_nm"], rel=1e-5)
 
+    # at another size: trained at 40 px, and scored again at it without being told
+    assert run(["baseline", "--data", str(data), *common, "--frames", "1", "--steps", "5", "--hidden", "16",
+                "--image-size", "40", "--save", str(tmp_path / "b40.pt")]) == 0
+    capsys.readouterr()
+    assert load_baseline(tmp_path / "b40.pt").image_size == 40
+    assert run(["baseline", "--load", str(tmp_path / "b40.pt"), *common]) == 0
+    assert np.isfinite(json.loads(capsys.readouterr().out)["torque_rmse_nm"])
+
     assert run(["baseline", "--data", str(data), *common, "--frames", "9"]) == 2
     assert "--frames 9" in capsys.readouterr().err
     # a control trains on training seeds only, as the world model does

@@ -342,6 +342,10 @@ def test_the_frames_baseline_reads_a_world_models_own_frames_as_eval_rolls_it_ou
     again = json.loads(capsys.readouterr().out)["on_model_frames"]
     assert "whole_episodes" not in again
     assert again["segments"]["torque_rmse_nm"] == pytest.approx(own["segments"]["torque_rmse_nm"], rel=1e-5)
+    # frames of another size than the model makes are refused, naming both
+    assert run(["baseline", "--load", str(tmp_path / "b.pt"), *common, "--on-model-frames", str(model),
+                "--image-size", "48"]) == 2
+    assert "--image-size 48 px" in capsys.readouterr().err
     # a commands-only baseline has no frames to read
     assert run(["baseline", "--data", str(data), *common, "--steps", "5", "--on-model-frames", str(model)]) == 2
     assert "--frames F" in capsys.readouterr().err

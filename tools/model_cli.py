@@ -94,7 +94,7 @@ def cmd_baseline(args) -> int:
                                   episodes=args.episodes, cache_dir=args.cache_dir,  # progress on stderr, --json on stdout
                                   save=args.save, free_motion_dir=args.free_motion, load=args.load,
                                   frames=args.frames, on_model_frames=args.on_model_frames, segment=args.segment,
-                                  whole_episodes=args.whole)
+                                  whole_episodes=args.whole, image_size=args.image_size)
     except (DatasetError, EvaluationError, ModelFileError) as exc:
         return _error(str(exc))
     print(json.dumps(result) if args.json else format_baseline(result))
@@ -195,6 +195,8 @@ def register(sub) -> None:
     base.add_argument("--frames", type=int, default=0, metavar="F",
                       help="also read the F recorded frames before each step through a small CNN (default 0: "
                            "commands only): what the frames tell beyond the commands, re-anchored every step")
+    base.add_argument("--image-size", type=int, metavar="S",
+                      help="with --frames: read the episodes' frames at S px (default 64, or M's with --on-model-frames)")
     base.add_argument("--on-model-frames", type=Path, metavar="M",
                       help="also score the frames baseline on world model M's own rolled-out frames (as eval "
                            "rolls it out): how much of what the frames tell the model's frames keep")

@@ -147,7 +147,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
                      show_progress: bool = True, save: Path | str | None = None,
                      free_motion_dir: Path | str | None = None, load: Path | str | None = None,
                      frames: int = 0, on_model_frames: Path | str | None = None, segment: int = 50,
-                     whole_episodes: bool = True) -> dict:
+                     whole_episodes: bool = True, image_size: int | None = None) -> dict:
     """Fit the baseline on TRAIN_DIR's training split, score it on EVAL_DIR; the figures as a
     dict (and the trained baseline in `save`, if given). With `load`, no training: the saved
     baseline is scored (train_dir is then not read)."""
@@ -162,13 +162,11 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     if cfg is None and on_model_frames is not None:   # the frames the model makes, at its size
         cfg = ModelConfig.from_dict(read_checkpoint(on_model_frames)["config"])
     cfg = cfg or get_config("tiny")  # only its data layout: topics, rate, window (and the frames' size)
-    if load is not None and load_baseline(load).image_size not in (0, cfg.image_size):
-        raise EvaluationError(f"{load} reads {load_baseline(load).image_size}-px frames, these are "
-                              f"{cfg.image_size} px" + (f" ({on_model_frames}'s)" if on_model_frames else "")
-                              + ": score it on the frames it was trained on")
+    size = frames_size(cfg, image_size, None if load is None else load_baseline(load).image_size,
+                       on_model_frames, load)
     if load is None and train_dir is None:
         raise EvaluationError("give --data TRAIN_DIR to train the baseline, or --load FILE to score a saved one")
-    held = PlayDataset.from_directory(eval_dir, cfg.data, cfg.image_size, cache_dir)
+    held = PlayDataset.from_directory(eval_dir, cfg.data, size, cache_dir)
     names = held.val_names if episodes == "val" else held.names
     if not names:
         raise EvaluationError(f"{eval_dir}: no held-out episodes; use --episodes all")
@@ -183,7 +181,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
                 "hidden": baseline.hidden,
                 "parameters": baseline.parameter_count, "loaded": str(load), "data": str(eval_dir),
                 "episodes": len(names), "episode_split": episodes, **figures}
-    train = PlayDataset.from_directory(train_dir, cfg.data, cfg.image_size, cache_dir)
+    train = PlayDataset.from_directory(train_dir, cfg.data, size, cache_dir)
     held_out = held_out_names(train.names)
     if held_out:
         raise EvaluationError(f"--data {train_dir}: {len(held_out)} episode(s) of development or test seeds, e.g. "
@@ -202,6 +200,20 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
             "saved": None if save is None else str(save), "steps": steps, "train_data": str(train_dir),
             "train_episodes": len(train.train_names), "data": str(eval_dir), "episodes": len(names),
             "episode_split": episodes, **figures}
+
+
+def frames_size(cfg: ModelConfig, asked: int | None, loaded: int | None, model: Path | str | None,
+                load: Path | str | None) -> int:
+    """The size the episodes' frames are read at: --image-size, else a loaded frames baseline's,
+    else the model's (--on-model-frames) or the default layout's; a clash is an error naming both."""
+    if asked is not None and asked < 8:
+        raise EvaluationError(f"--image-size {asked}: frames of at least 8 px")
+    wanted = [(asked, "--image-size"), (loaded or None, f"{load}'s frames"),
+              (cfg.image_size if model is not None else None, f"{model}'s frames")]
+    sizes = [(v, what) for v, what in wanted if v is not None]
+    if len({v for v, _ in sizes}) > 1:
+        raise EvaluationError("the frames' sizes disagree: " + ", ".join(f"{what} {v} px" for v, what in sizes))
+    return sizes[0][0] if sizes else cfg.image_size
 
 
 def fit_baseline(train: PlayDataset, *, history: int = 8, hidden: int = 256, steps: int = 6000,
