@@ -94,7 +94,8 @@ def cmd_baseline(args) -> int:
                                   episodes=args.episodes, cache_dir=args.cache_dir,  # progress on stderr, --json on stdout
                                   save=args.save, free_motion_dir=args.free_motion, load=args.load,
                                   frames=args.frames, on_model_frames=args.on_model_frames, segment=args.segment,
-                                  whole_episodes=args.whole, image_size=args.image_size)
+                                  whole_episodes=args.whole, image_size=args.image_size,
+                                  batch_size=args.batch_size)
     except (DatasetError, EvaluationError, ModelFileError) as exc:
         return _error(str(exc))
     print(json.dumps(result) if args.json else format_baseline(result))
@@ -192,6 +193,7 @@ def register(sub) -> None:
     base.add_argument("--history", type=int, default=8, metavar="N", help="commands per step's features (default 8)")
     base.add_argument("--steps", type=int, default=6000, metavar="N", help="optimiser steps (default 6000)")
     base.add_argument("--hidden", type=int, default=256, metavar="W", help="MLP width (default 256)")
+    base.add_argument("--batch-size", type=int, default=256, metavar="N", help="rows per optimiser step (default 256)")
     base.add_argument("--frames", type=int, default=0, metavar="F",
                       help="also read the F recorded frames before each step through a small CNN (default 0: "
                            "commands only): what the frames tell beyond the commands, re-anchored every step")

@@ -151,8 +151,8 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     """Fit the baseline on TRAIN_DIR's training split, score it on EVAL_DIR; the figures as a
     dict (and the trained baseline in `save`, if given). With `load`, no training: the saved
     baseline is scored (train_dir is then not read)."""
-    if history < 1 or steps < 1:
-        raise EvaluationError(f"--history {history} and --steps {steps} must both be ≥ 1")
+    if history < 1 or steps < 1 or batch_size < 1:
+        raise EvaluationError(f"--history {history}, --steps {steps} and --batch-size {batch_size} must all be ≥ 1")
     if not 0 <= frames <= 8:
         raise EvaluationError(f"--frames {frames}: the recorded frames read before each step, 0 (commands only) to 8")
     if segment < 1:
