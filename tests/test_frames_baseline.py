@@ -101,3 +101,58 @@ def test_hapticworld_baseline_frames_trains_scores_and_refuses_what_it_must(tmp_
     (dev / "play_00.mcap").rename(dev / "wipe_s900_e0000.mcap")
     assert run(["baseline", "--data", str(dev), *common]) == 2
     assert "development or test seeds" in capsys.readouterr().err
+
+
+def test_on_model_frames_reads_recorded_frames_before_each_rollout_and_the_models_own_from_its_start(monkeypatch):
+    """Each segment's steps read the recorded frames before the segment's start and the model's
+    own frames from it on; whole episodes, from the first W−1 recorded frames."""
+    from types import SimpleNamespace
+
+    from hw_core.model import baseline as baseline_module
+
+    context, n, segment = 3, 11, 4
+    recorded = np.full((n, 8, 8, 3), 10, np.uint8)
+    held = PlayDataset(["ep_s1_e0000.mcap"], recorded, np.zeros((n, 8), np.float32), np.zeros((n, 8), np.float32),
+                       [n], "synthetic", get_config("tiny").data)
+
+    class Runner:
+        context_frames = context
+
+        def __init__(self, model):
+            pass
+
+        def encode_frames(self, frames):
+            return frames
+
+    def roll_out(runner, latents, frames, actions, length, frames_out=None):
+        for start in range(context, len(frames), length):   # the model's frame k says which rollout made it
+            for k in range(start, min(start + length, len(frames))):
+                frames_out[k] = 100 + length
+
+    monkeypatch.setattr("hw_core.model.world_model.load_world_model",
+                        lambda path: SimpleNamespace(cfg=SimpleNamespace(image_size=8),
+                                                     eval=lambda: SimpleNamespace(cfg=SimpleNamespace(image_size=8))))
+    monkeypatch.setattr("hw_core.model.rollout.WorldModelRunner", Runner)
+    monkeypatch.setattr("hw_core.model.evaluate.roll_out", roll_out)
+
+    class Reader:   # a frames baseline that records, per call, what each predicted step read
+        frames, image_size = 2, 8
+
+        def __init__(self):
+            self.calls = []
+
+        def predict(self, actions, seen, start=0):
+            self.calls.append((start, {k: [int(seen[max(k - j, 0)][0, 0, 0]) for j in (2, 1)]
+                                       for k in range(start, len(actions))}))
+            return np.zeros((len(actions), 8))
+
+    reader = Reader()
+    out = baseline_module.score_on_model_frames(reader, "m.pt", held, held.names, None, segment)
+    assert {"segments", "whole_episodes"} <= set(out) and out["segment"] == segment
+    own_segment, own_whole = 100 + segment, 100 + n
+    assert [start for start, _ in reader.calls] == [3, 7, 3]        # segments at 3 and 7, then the whole episode
+    (_, first), (_, second), (_, whole) = reader.calls
+    assert first[3] == [10, 10] and first[4] == [10, own_segment] and first[6] == [own_segment] * 2
+    assert second[7] == [10, 10] and second[8] == [10, own_segment]  # recorded before the second segment too
+    assert whole[3] == [10, 10] and whole[9] == [own_whole] * 2
+    assert set(first) == {3, 4, 5, 6} and set(second) == {7, 8, 9, 10}

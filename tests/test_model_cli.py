@@ -320,11 +320,12 @@ def test_commands_only_baseline_learns_the_servo_torque(workspace, tmp_path, cap
     assert "--history 0" in capsys.readouterr().err
 
 
-def test_the_frames_baseline_reads_a_world_models_own_frames_as_eval_rolls_it_out(workspace, tmp_path, capsys):
+def test_the_frames_baseline_reads_a_world_models_own_frames_as_eval_rolls_it_out(workspace, trained_model, tmp_path,
+                                                                                  capsys):
     """`baseline --frames F --on-model-frames M`: the same baseline scored on the recorded frames
     and on M's rollouts (segments and whole episodes), with the figures of each."""
     root, data, _ = workspace
-    model = root / "out" / "model.pt"                 # test_train_both_stages_resume_and_eval's micro model
+    model = trained_model
     held = write_play_directory(tmp_path / "held", count=1, seconds=4.0)
     common = ["--eval", str(held), "--cache-dir", str(root / "cache"), "--json"]
     assert run(["baseline", "--data", str(data), *common, "--frames", "2", "--steps", "30", "--hidden", "32",
@@ -346,9 +347,17 @@ def test_the_frames_baseline_reads_a_world_models_own_frames_as_eval_rolls_it_ou
     assert run(["baseline", "--load", str(tmp_path / "b.pt"), *common, "--on-model-frames", str(model),
                 "--image-size", "48"]) == 2
     assert "--image-size 48 px" in capsys.readouterr().err
-    # a commands-only baseline has no frames to read
+    # a commands-only baseline has no frames to read: refused before anything trains
     assert run(["baseline", "--data", str(data), *common, "--steps", "5", "--on-model-frames", str(model)]) == 2
     assert "--frames F" in capsys.readouterr().err
+    # flags that would mean nothing are refused, naming them
+    assert run(["baseline", "--load", str(tmp_path / "b.pt"), *common, "--frames", "2", "--steps", "9"]) == 2
+    assert "--steps, --frames: how to train a baseline" in capsys.readouterr().err
+    assert run(["baseline", "--data", str(data), *common, "--segment", "10"]) == 2
+    assert "--segment: how to roll a world model out" in capsys.readouterr().err
+    assert run(["baseline", "--data", str(data), *common, "--image-size", "32"]) == 2
+    err = capsys.readouterr().err
+    assert "--image-size 32" in err and "give --frames F" in err
 
 
 def test_the_shipped_cards_name_their_tasks():

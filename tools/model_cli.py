@@ -6,7 +6,8 @@
     hapticworld train dynamics    --data DIR --init M --head-only [--torque-hidden W]  (refit its torque head)
     hapticworld train head        --data DIR --init M --out DIR [--episodes 240]  (fit the head on the model's rollouts)
     hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes held-out|val|all]
-    hapticworld baseline --data TRAIN_DIR --eval DIR [--history 8] [--frames F] [--json] [--save FILE]   (commands-only torque)
+    hapticworld baseline --data TRAIN_DIR --eval DIR [--history 8] [--frames F [--image-size S] [--on-model-frames M]]
+                         [--json] [--save FILE]                                 (commands-only torque, frames reference)
 
 Several GPUs (or CPU processes): `torchrun --nproc-per-node N -m tools.cli train dynamics …`.
 """
@@ -89,14 +90,26 @@ def cmd_baseline(args) -> int:
     from hw_core.model.evaluate import EvaluationError
     from hw_core.model.world_model import ModelFileError
 
+    from hw_core.model.config import ModelConfigError
+
+    # How to train one means nothing to a loaded baseline, and how to roll a model out nothing without one.
+    training = {"--history": args.history, "--steps": args.steps, "--hidden": args.hidden,
+                "--batch-size": args.batch_size, "--frames": args.frames}
+    rolling = {"--segment": args.segment, "--whole/--no-whole": args.whole}
+    if args.load is not None and any(v is not None for v in training.values()):
+        given = [k for k, v in training.items() if v is not None]
+        return _error(f"{', '.join(given)}: how to train a baseline; --load {args.load} scores a trained one as it is")
+    if args.on_model_frames is None and any(v is not None for v in rolling.values()):
+        given = [k for k, v in rolling.items() if v is not None]
+        return _error(f"{', '.join(given)}: how to roll a world model out, for --on-model-frames M only")
+    trained = {"history": 8, "steps": 6000, "hidden": 256, "batch_size": 256, "frames": 0}
+    trained.update({k.lstrip("-").replace("-", "_"): v for k, v in training.items() if v is not None})
     try:
-        result = command_baseline(args.data, args.eval, history=args.history, steps=args.steps, hidden=args.hidden,
-                                  episodes=args.episodes, cache_dir=args.cache_dir,  # progress on stderr, --json on stdout
-                                  save=args.save, free_motion_dir=args.free_motion, load=args.load,
-                                  frames=args.frames, on_model_frames=args.on_model_frames, segment=args.segment,
-                                  whole_episodes=args.whole, image_size=args.image_size,
-                                  batch_size=args.batch_size)
-    except (DatasetError, EvaluationError, ModelFileError) as exc:
+        result = command_baseline(args.data, args.eval, episodes=args.episodes, cache_dir=args.cache_dir,
+                                  save=args.save, free_motion_dir=args.free_motion, load=args.load,  # progress on stderr
+                                  on_model_frames=args.on_model_frames, segment=args.segment or 50,
+                                  whole_episodes=args.whole is not False, image_size=args.image_size, **trained)
+    except (DatasetError, EvaluationError, ModelFileError, ModelConfigError) as exc:
         return _error(str(exc))
     print(json.dumps(result) if args.json else format_baseline(result))
     return 0
@@ -190,11 +203,11 @@ def register(sub) -> None:
     base.add_argument("--data", type=Path, metavar="DIR", help="training episodes (*.mcap)")
     base.add_argument("--load", type=Path, metavar="FILE", help="score this saved baseline instead of training one")
     base.add_argument("--eval", required=True, type=Path, metavar="DIR", help="held-out episodes (*.mcap)")
-    base.add_argument("--history", type=int, default=8, metavar="N", help="commands per step's features (default 8)")
-    base.add_argument("--steps", type=int, default=6000, metavar="N", help="optimiser steps (default 6000)")
-    base.add_argument("--hidden", type=int, default=256, metavar="W", help="MLP width (default 256)")
-    base.add_argument("--batch-size", type=int, default=256, metavar="N", help="rows per optimiser step (default 256)")
-    base.add_argument("--frames", type=int, default=0, metavar="F",
+    base.add_argument("--history", type=int, metavar="N", help="commands per step's features (default 8)")
+    base.add_argument("--steps", type=int, metavar="N", help="optimiser steps (default 6000)")
+    base.add_argument("--hidden", type=int, metavar="W", help="MLP width (default 256)")
+    base.add_argument("--batch-size", type=int, metavar="N", help="rows per optimiser step (default 256)")
+    base.add_argument("--frames", type=int, metavar="F",
                       help="also read the F recorded frames before each step through a small CNN (default 0: "
                            "commands only): what the frames tell beyond the commands, re-anchored every step")
     base.add_argument("--image-size", type=int, metavar="S",
@@ -202,9 +215,9 @@ def register(sub) -> None:
     base.add_argument("--on-model-frames", type=Path, metavar="M",
                       help="also score the frames baseline on world model M's own rolled-out frames (as eval "
                            "rolls it out): how much of what the frames tell the model's frames keep")
-    base.add_argument("--segment", type=int, default=50, metavar="N",
+    base.add_argument("--segment", type=int, metavar="N",
                       help="with --on-model-frames: steps per rollout segment (default 50)")
-    base.add_argument("--whole", action=argparse.BooleanOptionalAction, default=True,
+    base.add_argument("--whole", action=argparse.BooleanOptionalAction,
                       help="with --on-model-frames: also whole episodes, never re-anchored (default: yes)")
     base.add_argument("--save", type=Path, metavar="FILE", help="keep the trained baseline (for eval probe --baseline)")
     base.add_argument("--free-motion", type=Path, metavar="DIR",

@@ -2,6 +2,7 @@
 
     hapticworld baseline --data TRAIN_DIR --eval HELDOUT_DIR [--history 8] [--frames F] [--steps 6000] [--json] [--save FILE]
     hapticworld baseline --load FILE --eval HELDOUT_DIR [--json]            (score a saved baseline)
+    hapticworld baseline … --frames F [--image-size S] [--on-model-frames M [--segment 50] [--no-whole]]
 
 An MLP from a step's command features — the world model's own (dynamics.command_features:
 the command and its rates over the history−1 steps before it) — to the follower's 8 torques,
@@ -15,8 +16,8 @@ way to see how much command history a task's torque needs.
 the probes (`hapticworld eval probe --baseline FILE`) can run the very control that was scored.
 
 `--frames 2` is the other reference: the same MLP that also reads the two *recorded* frames
-before each step through a small CNN (what a world model has in its context when it makes
-that step). It is not a world model — it is re-anchored on the real frames at every step —
+before each step through a small CNN (the newest two of the context frames a world model has
+when it makes that step). `--on-model-frames M` scores it on M's own rolled-out frames. It is not a world model — it is re-anchored on the real frames at every step —
 but it says how much of the torque the frames at this resolution tell beyond the commands:
 the most a torque readout from the scene could gain if the model's own frames were perfect.
 """
@@ -37,7 +38,7 @@ from hw_core.model.progress import ProgressBar
 from hw_core.model.seeds import held_out_names
 from hw_core.model.dynamics import command_features
 from hw_core.model.train import episode_command_features, learning_rate_factor
-from hw_core.model.world_model import ModelFileError, read_checkpoint
+from hw_core.model.world_model import ModelFileError
 
 BASELINE_FORMAT = "hapticworld.command_baseline/1"
 
@@ -74,10 +75,11 @@ class CommandBaseline(nn.Module):
         return self.net(torch.cat([self.frame_encoder(images), command_features], dim=1))
 
     @torch.no_grad()
-    def predict(self, actions: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
+    def predict(self, actions: np.ndarray, frames: np.ndarray | None = None, start: int = 0) -> np.ndarray:
         """One episode's commanded positions (n, 8) rad → its torques (n, 8) N·m, each step
         from its own command history (the episode at rest before its first command) and, for a
-        baseline that reads frames, the episode's recorded frames (n, S, S, 3) BGR uint8."""
+        baseline that reads frames, the episode's recorded frames (n, S, S, 3) BGR uint8. With
+        `start`, only steps start… are predicted (those before are NaN)."""
         a = (torch.as_tensor(np.asarray(actions, np.float32)) - self.action_mean) / self.action_std
         x = command_features(a, self.history, self.rate_hz)
         if self.frame_encoder is None:
@@ -88,10 +90,13 @@ class CommandBaseline(nn.Module):
         if self.image_size and frames.shape[1:3] != (self.image_size, self.image_size):
             raise ValueError(f"this baseline reads {self.image_size}-px frames, not {frames.shape[1]}-px ones")
         pixels = torch.from_numpy(np.ascontiguousarray(frames))
-        rows = torch.arange(len(actions))
+        rows = torch.arange(start, len(actions))
         out = [self(x[chunk], frame_stack(pixels, chunk, torch.zeros_like(chunk), self.frames))
                for chunk in rows.split(512)]
-        return (torch.cat(out) * self.tau_std + self.tau_mean).numpy().astype(np.float64)
+        tau = np.full((len(actions), 8), np.nan)
+        if out:
+            tau[start:] = (torch.cat(out) * self.tau_std + self.tau_mean).numpy()
+        return tau
 
 
 FRAME_FEATURES = 64 * 4 * 4
@@ -159,11 +164,20 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
         raise EvaluationError(f"--segment {segment}: the steps of each rollout on the model's frames, ≥ 1")
     if episodes not in ("val", "all"):
         raise EvaluationError(f"--episodes {episodes!r}: use val or all")
-    if cfg is None and on_model_frames is not None:   # the frames the model makes, at its size
-        cfg = ModelConfig.from_dict(read_checkpoint(on_model_frames)["config"])
+    loaded = None if load is None else load_baseline(load)
+    if on_model_frames is not None:
+        # Checked before any data is read or a baseline trained: what it needs to score at the end.
+        if not (frames if loaded is None else loaded.frames):
+            raise EvaluationError("--on-model-frames scores a baseline that reads frames: train it with --frames F "
+                                  "(or --load one that was)")
+        from hw_core.model.world_model import load_world_model
+        if cfg is None:   # the frames the model makes, at its size
+            cfg = load_world_model(on_model_frames).cfg
     cfg = cfg or get_config("tiny")  # only its data layout: topics, rate, window (and the frames' size)
-    size = frames_size(cfg, image_size, None if load is None else load_baseline(load).image_size,
-                       on_model_frames, load)
+    size = frames_size(cfg, image_size, None if loaded is None else loaded.image_size, on_model_frames, load)
+    if image_size is not None and not (frames if loaded is None else loaded.frames):
+        raise EvaluationError(f"--image-size {image_size}: the size of the frames a baseline reads; this one reads "
+                              f"none (give --frames F)")
     if load is None and train_dir is None:
         raise EvaluationError("give --data TRAIN_DIR to train the baseline, or --load FILE to score a saved one")
     held = PlayDataset.from_directory(eval_dir, cfg.data, size, cache_dir)
@@ -171,8 +185,8 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     if not names:
         raise EvaluationError(f"{eval_dir}: no held-out episodes; use --episodes all")
     free = free_motion_replays(free_motion_dir, names, eval_dir, cfg, cache_dir)
-    if load is not None:
-        baseline = load_baseline(load)
+    if loaded is not None:
+        baseline = loaded
         figures = score_baseline(baseline, held, names, free, cfg.window - 1)
         if on_model_frames is not None:
             figures["on_model_frames"] = score_on_model_frames(baseline, on_model_frames, held, names, free,
@@ -317,7 +331,7 @@ def score_on_model_frames(baseline: CommandBaseline, model_path: Path | str, hel
                 for start in range(context, n, length):
                     end = min(start + length, n)
                     seen = np.concatenate([frames[:start], own[start:end]])   # recorded before the rollout
-                    tau_hat[start:end] = baseline.predict(actions[:end], seen)[start:end]
+                    tau_hat[start:end] = baseline.predict(actions[:end], seen, start=start)[start:end]
                 series[kind][0].append((ep["torques"], tau_hat))
                 if free is not None:
                     free_tau = free.episode(name)["torques"]

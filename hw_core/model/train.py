@@ -37,7 +37,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.nn.parallel import DistributedDataParallel
 
-from hw_core.model.config import DynamicsConfig, ModelConfig, ModelConfigError, TrainConfig
+from hw_core.model.config import PRESETS, DynamicsConfig, ModelConfig, ModelConfigError, TrainConfig
 from hw_core.model.dataset import VALIDATION_SPLIT, PlayDataset, episode_digests, frames_to_tensor_layout
 from hw_core.model.dynamics import command_features
 from hw_core.model.progress import ProgressBar, plot_learning_curves
@@ -471,10 +471,16 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
         if init_payload.get("stage", "world_model") == "autoencoder":
             raise TrainingError(f"--init {init}: a stage-1 (autoencoder) checkpoint; give it as --autoencoder")
         cfg = ModelConfig.from_dict(init_payload["config"])  # fine-tuning keeps the model's shapes
-        # … but not how that model was trained: whether this run trains the head alone is its own.
+        # … but not how that model was trained: whether this run trains the head alone is its own,
+        # and its schedule is the preset's unless its flags say otherwise (the file records the
+        # schedule of the run that made it).
+        schedule = {}
+        if cfg.name in PRESETS:
+            preset = PRESETS[cfg.name]().train_dynamics
+            schedule = {k: getattr(preset, k) for k in ("lr", "batch_size", "steps", "warmup_steps", "final_lr_fraction")}
         cfg = dataclasses.replace(cfg, train_dynamics=dataclasses.replace(
             cfg.train_dynamics, head_only=False, own_context_frames=TrainConfig.own_context_frames,
-            own_context_fraction=TrainConfig.own_context_fraction, ema_decay=TrainConfig.ema_decay))
+            own_context_fraction=TrainConfig.own_context_fraction, ema_decay=TrainConfig.ema_decay, **schedule))
         if not torque_head:
             # The vision-only variant from a trained model: its trunk and frames, the head dropped
             # (the trunk keeps what the torque loss taught it; a new run has none of that).
@@ -550,7 +556,7 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
     if final_lr_fraction is not None:
         train_cfg = dataclasses.replace(train_cfg, final_lr_fraction=final_lr_fraction)
     steps = steps or train_cfg.steps
-    # The model file records how this run trained (its flags, not the preset's defaults).
+    # The model file records how this stage's run trained (its flags, not the preset's defaults).
     train_cfg = dataclasses.replace(train_cfg, steps=steps)
     cfg = dataclasses.replace(cfg, **{"train_autoencoder" if stage == "autoencoder" else "train_dynamics": train_cfg})
 
