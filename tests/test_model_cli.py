@@ -320,6 +320,17 @@ def test_commands_only_baseline_learns_the_servo_torque(workspace, tmp_path, cap
     assert "--history 0" in capsys.readouterr().err
 
 
+def test_keep_checkpoints_keeps_only_the_newest_model_files(workspace, trained_model, tmp_path, capsys):
+    root, data, _ = workspace
+    out = tmp_path / "kept"
+    common = ["train", "dynamics", "--data", str(data), "--init", str(trained_model), "--cache-dir", str(root / "cache")]
+    assert run([*common, "--out", str(out), "--steps", "30", "--keep-checkpoints", "2"]) == 0   # every 10 steps
+    assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_20.pt", "model_30.pt"]
+    assert (out / "model.pt").exists() and (out / "dynamics.pt").exists()
+    assert run([*common, "--out", str(tmp_path / "none"), "--steps", "1", "--keep-checkpoints", "0"]) == 2
+    assert "--keep-checkpoints 0" in capsys.readouterr().err
+
+
 def test_the_frames_baseline_reads_a_world_models_own_frames_as_eval_rolls_it_out(workspace, trained_model, tmp_path,
                                                                                   capsys):
     """`baseline --frames F --on-model-frames M`: the same baseline scored on the recorded frames

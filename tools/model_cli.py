@@ -42,7 +42,8 @@ def cmd_train(args) -> int:
                      head_reads_command_features=args.head_reads_command_features,
                      torque_hidden=args.torque_hidden, head_only=args.head_only,
                      own_context_frames=args.own_context, own_context_fraction=args.own_context_fraction,
-                     ema_decay=args.ema_decay, cache_dir=args.cache_dir, device=args.device)
+                     ema_decay=args.ema_decay, cache_dir=args.cache_dir, device=args.device,
+                     keep_checkpoints=args.keep_checkpoints)
     except (ModelConfigError, DatasetError, TrainingError, ModelFileError) as exc:
         return _error(str(exc))
     return 0
@@ -58,6 +59,8 @@ def cmd_train_head(args) -> int:
                       "with --init M and where the fitted one goes with --out DIR")
     if args.ema_decay is not None:
         return _error("--ema-decay is for `train dynamics`; `train head` fits the head alone, without a weight average")
+    if args.keep_checkpoints is not None:
+        return _error("--keep-checkpoints is for `train dynamics`; `train head` writes one model.pt")
     try:
         fit_head_on_rollouts(args.init, args.data, args.out, episodes=args.episodes, segment=args.segment,
                              steps=args.steps or 3000, batch_size=args.batch_size or 256, lr=args.lr or 3e-4,
@@ -151,6 +154,9 @@ def register(sub) -> None:
     train.add_argument("--own-context-fraction", type=float, metavar="F",
                        help="dynamics: the fraction of training windows whose context is partly rolled out "
                             "(default 0.5)")
+    train.add_argument("--keep-checkpoints", type=int, metavar="N",
+                       help="dynamics: keep only the newest N model_<step>.pt files in --out (default: every "
+                            "one, so that each checkpoint can be scored afterwards)")
     train.add_argument("--ema-decay", type=float, metavar="D",
                        help="dynamics: keep an exponential moving average of the weights with this decay "
                             "and write it as model.pt (default 0: the weights as trained; a resumed run keeps "

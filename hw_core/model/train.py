@@ -278,7 +278,7 @@ def make_objective(model: WorldModel, stage: str, train_cfg: TrainConfig | None 
 
 def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, steps: int,
                 out_dir: Path | None, ctx: DistributedContext, resume_payload: dict | None = None,
-                show_progress: bool = True) -> dict:
+                show_progress: bool = True, keep_checkpoints: int | None = None) -> dict:
     """Train `stage` of `model` in place up to `steps` optimiser steps; returns the history.
     Writes checkpoints (and model.pt for the dynamics) to `out_dir` on rank 0 (none if None)."""
     objective = make_objective(model, stage, train_cfg).to(ctx.device)
@@ -357,7 +357,8 @@ def train_stage(model: WorldModel, stage: str, batches, train_cfg: TrainConfig, 
                 progress.update(step, val_losses, force=True)
         if out_dir is not None and (step % train_cfg.checkpoint_every == 0 or last):
             if ctx.is_main:
-                save_checkpoint(model, stage, optimizer, scheduler, step, history, train_cfg, out_dir, average)
+                save_checkpoint(model, stage, optimizer, scheduler, step, history, train_cfg, out_dir, average,
+                                keep_checkpoints)
             ctx.barrier()
     if progress:
         progress.close()
@@ -402,9 +403,11 @@ def validate(objective: nn.Module, val_batches: list, model: WorldModel, stage: 
 
 
 def save_checkpoint(model: WorldModel, stage: str, optimizer, scheduler, step: int, history: dict,
-                    train_cfg: TrainConfig, out_dir: Path, average: WeightAverage | None = None) -> Path:
+                    train_cfg: TrainConfig, out_dir: Path, average: WeightAverage | None = None,
+                    keep_checkpoints: int | None = None) -> Path:
     """stage.pt: the weights as trained, with what resuming needs (the weight average too);
-    for the dynamics also model.pt and model_<step>.pt: the model to use (the average, if kept)."""
+    for the dynamics also model.pt and model_<step>.pt: the model to use (the average, if kept),
+    the newest `keep_checkpoints` of the model_<step>.pt files kept (all of them without it)."""
     model.step = step
     extra = {"validation_split": VALIDATION_SPLIT}
     if average is not None:
@@ -420,11 +423,24 @@ def save_checkpoint(model: WorldModel, stage: str, optimizer, scheduler, step: i
         kept = out_dir / f"model_{step}.pt"
         shutil.copyfile(out_dir / "model.pt", kept.with_suffix(".part"))
         os.replace(kept.with_suffix(".part"), kept)   # never half a file, even if the run dies here
+        if keep_checkpoints is not None:
+            for old in kept_checkpoints(out_dir)[:-keep_checkpoints]:
+                old.unlink(missing_ok=True)
     try:
         plot_learning_curves(history, out_dir / f"{stage}_curves.png", f"{model.cfg.name}: {stage}")
     except Exception as exc:  # a plotting problem must never cost a checkpoint
         log(f"warning: learning curves not written: {exc}")
     return path
+
+
+def kept_checkpoints(out_dir: Path) -> list[Path]:
+    """The run folder's model_<step>.pt files, oldest step first."""
+    steps = {}
+    for path in out_dir.glob("model_*.pt"):
+        step = path.stem.removeprefix("model_")
+        if step.isdigit():
+            steps[int(step)] = path
+    return [steps[k] for k in sorted(steps)]
 
 
 # ----------------------------------------------------------------------------- entry point
@@ -453,8 +469,12 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
                  torque_hidden: int | None = None,
                  head_only: bool = False, own_context_frames: int | None = None,
                  own_context_fraction: float | None = None, ema_decay: float | None = None,
-                 cache_dir: Path | str | None = None, device: str | None = None, show_progress: bool = True) -> Path:
+                 cache_dir: Path | str | None = None, device: str | None = None, show_progress: bool = True,
+                 keep_checkpoints: int | None = None) -> Path:
     """Everything `hapticworld train` does; returns the checkpoint written."""
+    if keep_checkpoints is not None and (stage != "dynamics" or keep_checkpoints < 1):
+        raise TrainingError(f"--keep-checkpoints {keep_checkpoints}: how many of a `train dynamics` run's newest "
+                            f"model_<step>.pt files to keep, ≥ 1 (without it, every one is kept)")
     if stage not in STAGES:
         raise TrainingError(f"unknown stage {stage!r} (stages: {', '.join(STAGES)})")
     out_dir = Path(out_dir) if out_dir is not None else Path("runs") / "model" / cfg.name
@@ -637,7 +657,7 @@ def run_training(stage: str, cfg: ModelConfig, data_dir: Path | str, out_dir: Pa
                                 train_cfg.batch_size, ctx.device, seed, train_window=train_window)
 
     started = time.monotonic()
-    train_stage(model, stage, batches, train_cfg, steps, out_dir, ctx, resume_payload, show_progress)
+    train_stage(model, stage, batches, train_cfg, steps, out_dir, ctx, resume_payload, show_progress, keep_checkpoints)
     if ctx.is_main and show_progress:
         log(f"{stage}: {steps} steps in {time.monotonic() - started:.0f} s → {out_dir / (stage + '.pt')}"
             + (f" and {out_dir / 'model.pt'}" if stage == "dynamics" else ""))
