@@ -129,9 +129,6 @@ def test_on_model_frames_reads_recorded_frames_before_each_rollout_and_the_model
             for k in range(start, min(start + length, len(frames))):
                 frames_out[k] = 100 + length
 
-    monkeypatch.setattr("hw_core.model.world_model.load_world_model",
-                        lambda path: SimpleNamespace(cfg=SimpleNamespace(image_size=8),
-                                                     eval=lambda: SimpleNamespace(cfg=SimpleNamespace(image_size=8))))
     monkeypatch.setattr("hw_core.model.rollout.WorldModelRunner", Runner)
     monkeypatch.setattr("hw_core.model.evaluate.roll_out", roll_out)
 
@@ -147,7 +144,8 @@ def test_on_model_frames_reads_recorded_frames_before_each_rollout_and_the_model
             return np.zeros((len(actions), 8))
 
     reader = Reader()
-    out = baseline_module.score_on_model_frames(reader, "m.pt", held, held.names, None, segment)
+    model = SimpleNamespace(cfg=SimpleNamespace(image_size=8))
+    out = baseline_module.score_on_model_frames(reader, model, "m.pt", held, held.names, None, segment)
     assert {"segments", "whole_episodes"} <= set(out) and out["segment"] == segment
     own_segment, own_whole = 100 + segment, 100 + n
     assert [start for start, _ in reader.calls] == [3, 7, 3]        # segments at 3 and 7, then the whole episode

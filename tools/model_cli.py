@@ -91,27 +91,27 @@ def cmd_baseline(args) -> int:
     from hw_core.model.baseline import command_baseline, format_baseline
     from hw_core.model.dataset import DatasetError
     from hw_core.model.evaluate import EvaluationError
-    from hw_core.model.world_model import ModelFileError
-
     from hw_core.model.config import ModelConfigError
+    from hw_core.model.world_model import ModelFileError
 
     # How to train one means nothing to a loaded baseline, and how to roll a model out nothing without one.
     training = {"--history": args.history, "--steps": args.steps, "--hidden": args.hidden,
                 "--batch-size": args.batch_size, "--frames": args.frames}
-    rolling = {"--segment": args.segment, "--whole/--no-whole": args.whole}
+    rolling = {"--segment": args.segment, "--whole/--no-whole": args.whole}   # None: not given
     if args.load is not None and any(v is not None for v in training.values()):
         given = [k for k, v in training.items() if v is not None]
         return _error(f"{', '.join(given)}: how to train a baseline; --load {args.load} scores a trained one as it is")
     if args.on_model_frames is None and any(v is not None for v in rolling.values()):
         given = [k for k, v in rolling.items() if v is not None]
         return _error(f"{', '.join(given)}: how to roll a world model out, for --on-model-frames M only")
-    trained = {"history": 8, "steps": 6000, "hidden": 256, "batch_size": 256, "frames": 0}
-    trained.update({k.lstrip("-").replace("-", "_"): v for k, v in training.items() if v is not None})
+    # only what was given: command_baseline's own defaults for the rest
+    given = {"history": args.history, "steps": args.steps, "hidden": args.hidden, "batch_size": args.batch_size,
+             "frames": args.frames, "segment": args.segment, "whole_episodes": args.whole}
     try:
         result = command_baseline(args.data, args.eval, episodes=args.episodes, cache_dir=args.cache_dir,
                                   save=args.save, free_motion_dir=args.free_motion, load=args.load,  # progress on stderr
-                                  on_model_frames=args.on_model_frames, segment=args.segment or 50,
-                                  whole_episodes=args.whole is not False, image_size=args.image_size, **trained)
+                                  on_model_frames=args.on_model_frames, image_size=args.image_size,
+                                  **{k: v for k, v in given.items() if v is not None})
     except (DatasetError, EvaluationError, ModelFileError, ModelConfigError) as exc:
         return _error(str(exc))
     print(json.dumps(result) if args.json else format_baseline(result))

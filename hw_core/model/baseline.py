@@ -17,9 +17,10 @@ the probes (`hapticworld eval probe --baseline FILE`) can run the very control t
 
 `--frames 2` is the other reference: the same MLP that also reads the two *recorded* frames
 before each step through a small CNN (the newest two of the context frames a world model has
-when it makes that step). `--on-model-frames M` scores it on M's own rolled-out frames. It is not a world model — it is re-anchored on the real frames at every step —
-but it says how much of the torque the frames at this resolution tell beyond the commands:
-the most a torque readout from the scene could gain if the model's own frames were perfect.
+when it makes that step). It is not a world model — it is re-anchored on the real frames at
+every step — but it says how much of the torque the frames at this resolution tell beyond the
+commands: the most a torque readout from the scene could gain if the model's own frames were
+perfect. `--on-model-frames M` scores it on M's own rolled-out frames instead.
 """
 
 from __future__ import annotations
@@ -165,14 +166,15 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     if episodes not in ("val", "all"):
         raise EvaluationError(f"--episodes {episodes!r}: use val or all")
     loaded = None if load is None else load_baseline(load)
+    world = None
     if on_model_frames is not None:
         # Checked before any data is read or a baseline trained: what it needs to score at the end.
         if not (frames if loaded is None else loaded.frames):
             raise EvaluationError("--on-model-frames scores a baseline that reads frames: train it with --frames F "
                                   "(or --load one that was)")
         from hw_core.model.world_model import load_world_model
-        if cfg is None:   # the frames the model makes, at its size
-            cfg = load_world_model(on_model_frames).cfg
+        world = load_world_model(on_model_frames).eval()
+        cfg = cfg or world.cfg   # the frames the model makes, at its size
     cfg = cfg or get_config("tiny")  # only its data layout: topics, rate, window (and the frames' size)
     size = frames_size(cfg, image_size, None if loaded is None else loaded.image_size, on_model_frames, load)
     if image_size is not None and not (frames if loaded is None else loaded.frames):
@@ -189,7 +191,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
         baseline = loaded
         figures = score_baseline(baseline, held, names, free, cfg.window - 1)
         if on_model_frames is not None:
-            figures["on_model_frames"] = score_on_model_frames(baseline, on_model_frames, held, names, free,
+            figures["on_model_frames"] = score_on_model_frames(baseline, world, on_model_frames, held, names, free,
                                                                segment, whole_episodes, show_progress)
         return {"baseline": _kind(baseline.frames), "frames": baseline.frames, "history": baseline.history,
                 "hidden": baseline.hidden,
@@ -205,7 +207,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
                             final_lr_fraction=final_lr_fraction, seed=seed, frames=frames, show_progress=show_progress)
     figures = score_baseline(baseline, held, names, free, cfg.window - 1)
     if on_model_frames is not None:
-        figures["on_model_frames"] = score_on_model_frames(baseline, on_model_frames, held, names, free,
+        figures["on_model_frames"] = score_on_model_frames(baseline, world, on_model_frames, held, names, free,
                                                            segment, whole_episodes, show_progress)
     if save is not None:
         save_baseline(baseline, save)
@@ -291,8 +293,8 @@ def score_baseline(baseline: CommandBaseline, held: PlayDataset, names: list[str
     return figures
 
 
-def score_on_model_frames(baseline: CommandBaseline, model_path: Path | str, held: PlayDataset, names: list[str],
-                          free: PlayDataset | None, segment: int, whole_episodes: bool = True,
+def score_on_model_frames(baseline: CommandBaseline, model, model_path: Path | str, held: PlayDataset,
+                          names: list[str], free: PlayDataset | None, segment: int, whole_episodes: bool = True,
                           show_progress: bool = False) -> dict:
     """The frames baseline reading a world model's own frames instead of the recorded ones: the
     model rolled out as `eval` rolls it (segments of `segment` steps from the W-1 recorded frames
@@ -302,12 +304,10 @@ def score_on_model_frames(baseline: CommandBaseline, model_path: Path | str, hel
     model's frames keep. Figures as score_baseline's, for "segments" and "whole_episodes"."""
     from hw_core.model.evaluate import roll_out
     from hw_core.model.rollout import WorldModelRunner
-    from hw_core.model.world_model import load_world_model
 
     if not baseline.frames:
         raise EvaluationError("--on-model-frames scores a baseline that reads frames: train it with --frames F "
                               "(or --load one that was)")
-    model = load_world_model(model_path).eval()
     if model.cfg.image_size != baseline.image_size:
         raise EvaluationError(f"{model_path} makes {model.cfg.image_size}-px frames, the baseline reads "
                               f"{baseline.image_size}-px ones: train the baseline with --on-model-frames {model_path}")
