@@ -21,6 +21,11 @@ when it makes that step). It is not a world model — it is re-anchored on the r
 every step — but it says how much of the torque the frames at this resolution tell beyond the
 commands: the most a torque readout from the scene could gain if the model's own frames were
 perfect. `--on-model-frames M` scores it on M's own rolled-out frames instead.
+
+`--scene-state F` is the third: the commands beside the simulator's recorded state at the F
+steps before each step (hw_core/model/scene_state.py: every object's pose, the task's values,
+contact, the follower's q and dq), exact every step. What no frame can beat: the floor of the
+torque error that any reading of the scene leaves at this size.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from hw_core.model.config import ModelConfig, TrainConfig, get_config
 from hw_core.model.dataset import PlayDataset
 from hw_core.model.evaluate import CONTACT_MIN_PEAK_NM, EvaluationError, free_motion_replays, torque_figures
 from hw_core.model.progress import ProgressBar
+from hw_core.model.scene_state import SceneLayout, layout_of, read_states, state_matrix, state_stack
 from hw_core.model.seeds import held_out_names
 from hw_core.model.dynamics import command_features
 from hw_core.model.train import episode_command_features, learning_rate_factor
@@ -49,9 +55,11 @@ class CommandBaseline(nn.Module):
     normalisation of its training set and its command history."""
 
     def __init__(self, history: int, hidden: int, rate_hz: float, norm_stats: dict | None = None, frames: int = 0,
-                 image_size: int = 0):
+                 image_size: int = 0, scene_steps: int = 0, scene_layout: SceneLayout | None = None):
         super().__init__()
         self.history, self.hidden, self.rate_hz, self.frames = history, hidden, rate_hz, frames
+        self.scene_steps, self.scene_layout = (scene_steps, scene_layout) if scene_steps else (0, None)
+        scene_width = scene_layout.width if self.scene_steps else 0
         self.image_size = image_size if frames else 0   # the frames' size it was trained on
         # With frames: the F recorded frames before the step, stacked (3F channels), to a 4×4×64
         # map whatever the image size, flattened beside the command features.
@@ -60,29 +68,53 @@ class CommandBaseline(nn.Module):
             self.frame_encoder = nn.Sequential(
                 nn.Conv2d(3 * frames, 32, 4, 2, 1), nn.SiLU(), nn.Conv2d(32, 64, 4, 2, 1), nn.SiLU(),
                 nn.Conv2d(64, 64, 4, 2, 1), nn.SiLU(), nn.AdaptiveAvgPool2d(4), nn.Flatten())
-        self.net = mlp([8 * history + (FRAME_FEATURES if frames else 0), hidden, hidden, 8])
+        self.net = mlp([8 * history + (FRAME_FEATURES if frames else 0) + self.scene_steps * scene_width,
+                        hidden, hidden, 8])
         for key in ("action_mean", "action_std", "tau_mean", "tau_std"):
             value = torch.zeros(8) if norm_stats is None else torch.as_tensor(np.asarray(norm_stats[key]), dtype=torch.float32)
             self.register_buffer(key, value.clone())
+        # the scene state's per-column normalisation (its training rows'); empty without one
+        self.register_buffer("scene_mean", torch.zeros(scene_width))
+        self.register_buffer("scene_std", torch.ones(scene_width))
 
     @property
     def parameter_count(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
-    def forward(self, command_features: torch.Tensor, images: torch.Tensor | None = None) -> torch.Tensor:
-        """command_features (N, 8·history); images (N, 3·frames, S, S) in [0, 1] → normalised τ (N, 8)."""
-        if self.frame_encoder is None:
-            return self.net(command_features)
-        return self.net(torch.cat([self.frame_encoder(images), command_features], dim=1))
+    def forward(self, command_features: torch.Tensor, images: torch.Tensor | None = None,
+                scene: torch.Tensor | None = None) -> torch.Tensor:
+        """command_features (N, 8·history); images (N, 3·frames, S, S) in [0, 1]; scene
+        (N, scene_steps·D) from scene_input → normalised τ (N, 8)."""
+        parts = [command_features]
+        if self.frame_encoder is not None:
+            parts.insert(0, self.frame_encoder(images))
+        if self.scene_steps:
+            parts.append(scene)
+        return self.net(torch.cat(parts, dim=1))
+
+    def scene_input(self, states: torch.Tensor, rows: torch.Tensor, episode_starts: torch.Tensor) -> torch.Tensor:
+        """Raw scene states (N, D) → the normalised states before each row (len(rows), scene_steps·D)."""
+        return state_stack((states - self.scene_mean) / self.scene_std, rows, episode_starts, self.scene_steps)
 
     @torch.no_grad()
-    def predict(self, actions: np.ndarray, frames: np.ndarray | None = None, start: int = 0) -> np.ndarray:
+    def predict(self, actions: np.ndarray, frames: np.ndarray | None = None, start: int = 0,
+                scene: np.ndarray | None = None) -> np.ndarray:
         """One episode's commanded positions (n, 8) rad → its torques (n, 8) N·m, each step
         from its own command history (the episode at rest before its first command) and, for a
-        baseline that reads frames, the episode's recorded frames (n, S, S, 3) BGR uint8. With
-        `start`, only steps start… are predicted (those before are NaN)."""
+        baseline that reads frames, the episode's recorded frames (n, S, S, 3) BGR uint8; for
+        one that reads the scene, its recorded scene states (n, D) (scene_state.state_matrix).
+        With `start`, only steps start… are predicted (those before are NaN)."""
         a = (torch.as_tensor(np.asarray(actions, np.float32)) - self.action_mean) / self.action_std
         x = command_features(a, self.history, self.rate_hz)
+        if self.scene_steps:
+            if scene is None or len(scene) != len(actions):
+                raise ValueError(f"this baseline reads the scene state of the {self.scene_steps} steps before each "
+                                 f"step: give the episode's states ({len(actions)})")
+            rows = torch.arange(len(actions))
+            s = self.scene_input(torch.as_tensor(np.asarray(scene, np.float32)), rows, torch.zeros_like(rows))
+            tau = (self.net(torch.cat([x, s], dim=1)) * self.tau_std + self.tau_mean).numpy().astype(np.float64)
+            tau[:start] = np.nan
+            return tau
         if self.frame_encoder is None:
             return (self.net(x) * self.tau_std + self.tau_mean).numpy().astype(np.float64)
         if frames is None or len(frames) != len(actions):
@@ -117,6 +149,8 @@ def save_baseline(baseline: CommandBaseline, path: Path | str) -> Path:
     tmp = path.with_name(path.name + ".tmp")
     torch.save({"format": BASELINE_FORMAT, "history": baseline.history, "hidden": baseline.hidden,
                 "rate_hz": baseline.rate_hz, "frames": baseline.frames, "image_size": baseline.image_size,
+                "scene_steps": baseline.scene_steps,
+                "scene_layout": baseline.scene_layout.as_dict() if baseline.scene_layout else None,
                 "state_dict": baseline.state_dict()}, tmp)
     tmp.replace(path)
     return path
@@ -133,10 +167,16 @@ def load_baseline(path: Path | str) -> CommandBaseline:
         raise ModelFileError(f"baseline file {path} cannot be read: {exc}") from None
     if not isinstance(payload, dict) or payload.get("format") != BASELINE_FORMAT:
         raise ModelFileError(f"{path} is not a HapticWorld commands-only baseline file")
+    layout = payload.get("scene_layout")   # files before --scene-state read none
     baseline = CommandBaseline(int(payload["history"]), int(payload["hidden"]), float(payload["rate_hz"]),
                                frames=int(payload.get("frames", 0)),   # files before --frames read none
-                               image_size=int(payload.get("image_size", 0)))
-    baseline.load_state_dict(payload["state_dict"])
+                               image_size=int(payload.get("image_size", 0)),
+                               scene_steps=int(payload.get("scene_steps", 0)),
+                               scene_layout=None if layout is None else SceneLayout.from_dict(layout))
+    state = payload["state_dict"]
+    for key in ("scene_mean", "scene_std"):   # older files have no scene buffers
+        state.setdefault(key, getattr(baseline, key))
+    baseline.load_state_dict(state)
     return baseline.eval()
 
 
@@ -153,7 +193,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
                      show_progress: bool = True, save: Path | str | None = None,
                      free_motion_dir: Path | str | None = None, load: Path | str | None = None,
                      frames: int = 0, on_model_frames: Path | str | None = None, segment: int = 50,
-                     whole_episodes: bool = True, image_size: int | None = None) -> dict:
+                     whole_episodes: bool = True, image_size: int | None = None, scene_state: int = 0) -> dict:
     """Fit the baseline on TRAIN_DIR's training split, score it on EVAL_DIR; the figures as a
     dict (and the trained baseline in `save`, if given). With `load`, no training: the saved
     baseline is scored (train_dir is then not read)."""
@@ -163,9 +203,18 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
         raise EvaluationError(f"--frames {frames}: the recorded frames read before each step, 0 (commands only) to 8")
     if segment < 1:
         raise EvaluationError(f"--segment {segment}: the steps of each rollout on the model's frames, ≥ 1")
+    if not 0 <= scene_state <= 8:
+        raise EvaluationError(f"--scene-state {scene_state}: the recorded scene states read before each step, "
+                              f"0 (none) to 8")
+    if scene_state and frames:
+        raise EvaluationError(f"--frames {frames} and --scene-state {scene_state}: one reference at a time (the "
+                              f"scene state already holds all that a frame shows)")
     if episodes not in ("val", "all"):
         raise EvaluationError(f"--episodes {episodes!r}: use val or all")
     loaded = None if load is None else load_baseline(load)
+    if on_model_frames is not None and (scene_state if loaded is None else loaded.scene_steps):
+        raise EvaluationError("--on-model-frames scores a baseline that reads frames; this one reads the scene "
+                              "state, which a world model does not make")
     world = None
     if on_model_frames is not None:
         # Checked before any data is read or a baseline trained: what it needs to score at the end.
@@ -187,13 +236,17 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     if not names:
         raise EvaluationError(f"{eval_dir}: no held-out episodes; use --episodes all")
     free = free_motion_replays(free_motion_dir, names, eval_dir, cfg, cache_dir)
+    held_scene = None
     if loaded is not None:
         baseline = loaded
-        figures = score_baseline(baseline, held, names, free, cfg.window - 1)
+        if baseline.scene_steps:
+            held_scene = state_matrix(read_states(eval_dir, held), baseline.scene_layout)
+        figures = score_baseline(baseline, held, names, free, cfg.window - 1, held_scene)
         if on_model_frames is not None:
             figures["on_model_frames"] = score_on_model_frames(baseline, world, on_model_frames, held, names, free,
                                                                segment, whole_episodes, show_progress)
-        return {"baseline": _kind(baseline.frames), "frames": baseline.frames, "history": baseline.history,
+        return {"baseline": _kind(baseline.frames, baseline.scene_steps), "frames": baseline.frames,
+                "scene_state": baseline.scene_steps, "history": baseline.history,
                 "hidden": baseline.hidden,
                 "parameters": baseline.parameter_count, "loaded": str(load), "data": str(eval_dir),
                 "episodes": len(names), "episode_split": episodes, **figures}
@@ -203,15 +256,23 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
         raise EvaluationError(f"--data {train_dir}: {len(held_out)} episode(s) of development or test seeds, e.g. "
                               f"{held_out[0]}: a control must not train on them either (seed roles: "
                               f"hw_core/model/seeds.py); train on a folder of training seeds only")
+    scene = None
+    if scene_state:
+        train_states = read_states(train_dir, train)
+        layout = layout_of(train_states)
+        scene = (scene_state, layout, state_matrix(train_states, layout))
+        held_scene = state_matrix(read_states(eval_dir, held), layout)
     baseline = fit_baseline(train, history=history, hidden=hidden, steps=steps, batch_size=batch_size, lr=lr,
-                            final_lr_fraction=final_lr_fraction, seed=seed, frames=frames, show_progress=show_progress)
-    figures = score_baseline(baseline, held, names, free, cfg.window - 1)
+                            final_lr_fraction=final_lr_fraction, seed=seed, frames=frames, scene=scene,
+                            show_progress=show_progress)
+    figures = score_baseline(baseline, held, names, free, cfg.window - 1, held_scene)
     if on_model_frames is not None:
         figures["on_model_frames"] = score_on_model_frames(baseline, world, on_model_frames, held, names, free,
                                                            segment, whole_episodes, show_progress)
     if save is not None:
         save_baseline(baseline, save)
-    return {"baseline": _kind(frames), "frames": frames, "history": history, "hidden": hidden,
+    return {"baseline": _kind(frames, scene_state), "frames": frames, "scene_state": scene_state,
+            "history": history, "hidden": hidden,
             "parameters": baseline.parameter_count,
             "saved": None if save is None else str(save), "steps": steps, "train_data": str(train_dir),
             "train_episodes": len(train.train_names), "data": str(eval_dir), "episodes": len(names),
@@ -234,8 +295,11 @@ def frames_size(cfg: ModelConfig, asked: int | None, loaded: int | None, model: 
 
 def fit_baseline(train: PlayDataset, *, history: int = 8, hidden: int = 256, steps: int = 6000,
                  batch_size: int = 256, lr: float = 1e-3, final_lr_fraction: float = 0.02, seed: int = 0,
-                 frames: int = 0, show_progress: bool = False) -> CommandBaseline:
-    """The baseline fitted on the training split of a play set (its normalisation too)."""
+                 frames: int = 0, scene: tuple[int, SceneLayout, np.ndarray] | None = None,
+                 show_progress: bool = False) -> CommandBaseline:
+    """The baseline fitted on the training split of a play set (its normalisation too). With
+    `scene` = (steps, layout, the set's state matrix (N, layout.width)), it also reads the
+    recorded scene states of the `steps` steps before each row."""
     norm = train.normalisation()
     rows = torch.from_numpy(train.rows("train"))
     x = command_features_of(train, norm, history)
@@ -243,10 +307,15 @@ def fit_baseline(train: PlayDataset, *, history: int = 8, hidden: int = 256, ste
 
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
+    scene_steps, layout, states = scene if scene else (0, None, None)
     baseline = CommandBaseline(history, hidden, train.data_cfg.rate_hz, norm.as_dict(), frames=frames,
-                               image_size=train.frames.shape[1])
+                               image_size=train.frames.shape[1], scene_steps=scene_steps, scene_layout=layout)
     pixels = torch.from_numpy(train.frames) if frames else None
     episode_starts = torch.from_numpy(np.repeat(train.starts, train.lengths))   # each row's episode's first row
+    if scene_steps:
+        states = torch.from_numpy(states)
+        baseline.scene_mean.copy_(states[rows].mean(0))
+        baseline.scene_std.copy_(states[rows].std(0).clamp_min(1e-3))   # a column that never moves stays 0
     optimizer = torch.optim.AdamW(baseline.parameters(), lr=lr, weight_decay=1e-4)
     # Annealed as the world model's final runs are, so that the control is as well trained.
     schedule = TrainConfig(lr=lr, warmup_steps=1, final_lr_fraction=final_lr_fraction)
@@ -256,7 +325,8 @@ def fit_baseline(train: PlayDataset, *, history: int = 8, hidden: int = 256, ste
     for step in range(1, steps + 1):
         batch = rows[torch.randint(0, len(rows), (batch_size,), generator=generator)]
         images = frame_stack(pixels, batch, episode_starts[batch], frames) if frames else None
-        loss = nn.functional.mse_loss(baseline(x[batch], images), y[batch])
+        scene_in = baseline.scene_input(states, batch, episode_starts[batch]) if scene_steps else None
+        loss = nn.functional.mse_loss(baseline(x[batch], images, scene_in), y[batch])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -272,14 +342,16 @@ def fit_baseline(train: PlayDataset, *, history: int = 8, hidden: int = 256, ste
 
 
 def score_baseline(baseline: CommandBaseline, held: PlayDataset, names: list[str], free: PlayDataset | None,
-                   context: int) -> dict:
+                   context: int, scene: np.ndarray | None = None) -> dict:
     """`eval`'s torque figures (and contact figures, with free-motion replays) of the baseline
-    on these episodes, over the steps `eval` predicts (all but each episode's first `context`)."""
+    on these episodes, over the steps `eval` predicts (all but each episode's first `context`).
+    `scene`: the held set's scene states (N, D), for a baseline that reads them."""
     series, contact = [], []
     for name in names:
         k = held.episode_index(name)
         rows_k = slice(held.starts[k], held.starts[k] + held.lengths[k])
-        tau_hat = baseline.predict(held.actions[rows_k], held.frames[rows_k] if baseline.frames else None)
+        tau_hat = baseline.predict(held.actions[rows_k], held.frames[rows_k] if baseline.frames else None,
+                                   scene=None if scene is None else scene[rows_k])
         tau_hat[:context] = np.nan  # the steps `eval` does not predict either
         series.append((held.torques[rows_k], tau_hat))
         if free is not None:
@@ -348,7 +420,9 @@ def score_on_model_frames(baseline: CommandBaseline, model, model_path: Path | s
     return out
 
 
-def _kind(frames: int) -> str:
+def _kind(frames: int, scene_steps: int = 0) -> str:
+    if scene_steps:
+        return f"commands and {scene_steps} recorded scene states"
     return f"commands and {frames} recorded frames" if frames else "commands"
 
 
@@ -356,7 +430,9 @@ def format_baseline(result: dict) -> str:
     trained = (f"loaded from {result['loaded']}" if "loaded" in result else
                f"{result['steps']} steps, {result['train_episodes']} training episodes of {result['train_data']}")
     what = (f"commands + {result['frames']} recorded frames before each step (re-anchored every step: a reference, "
-            f"not a world model)" if result.get("frames") else "commands-only")
+            f"not a world model)" if result.get("frames") else
+            f"commands + the simulator's scene state at the {result['scene_state']} steps before each step (exact "
+            f"every step: the floor any reading of the scene leaves)" if result.get("scene_state") else "commands-only")
     lines = [f"{what} MLP (history {result['history']}, {trained})",
              f"  held-out episodes      {result['episodes']} ({result['episode_split']}) of {result['data']}",
              f"  torque RMSE            {result['torque_rmse_nm']:.3f} N·m",

@@ -129,7 +129,7 @@ def split_names(names: list[str], val_fraction: float) -> tuple[list[str], list[
     return train, val
 
 
-def _grid_indices(times: np.ndarray, grid: np.ndarray) -> np.ndarray:
+def grid_indices(times: np.ndarray, grid: np.ndarray) -> np.ndarray:
     """Index of the newest message at or before each grid time."""
     return np.searchsorted(times, grid, side="right") - 1
 
@@ -193,14 +193,14 @@ def load_episode(path: Path, data_cfg: DataConfig, image_size: int) -> dict[str,
         return empty
     period_ns = int(round(1e9 / data_cfg.rate_hz))
     grid = np.arange(start, end + 1, period_ns, dtype=np.int64)
-    image_index = _grid_indices(image_times, grid)
+    image_index = grid_indices(image_times, grid)
     try:
         frames = np.stack([decode_frame(images[i][2], image_size) for i in image_index])
     except DatasetError as exc:
         raise DatasetError(f"{path}: {exc}") from None
     return {"frames": frames,
-            "actions": actions[_grid_indices(action_times, grid)],
-            "torques": torques[_grid_indices(torque_times, grid)],
+            "actions": actions[grid_indices(action_times, grid)],
+            "torques": torques[grid_indices(torque_times, grid)],
             "times_ns": grid}
 
 

@@ -131,6 +131,10 @@ def baseline_predictor(path_or_baseline) -> Predictor:
         raise EvaluationError(f"{name} reads the recorded frames before every step (hapticworld baseline --frames): "
                               f"the probes roll a predictor out from its first frames; give a commands-only "
                               f"baseline (made without --frames)")
+    if getattr(baseline, "scene_steps", 0):
+        raise EvaluationError(f"{name} reads the simulator's recorded scene state before every step (hapticworld "
+                              f"baseline --scene-state): a probe asks what a predictor makes of the scene itself; "
+                              f"give a commands-only baseline (made without --scene-state)")
     return Predictor("baseline", name, lambda episode: np.asarray(baseline.predict(episode["actions"]), float))
 
 

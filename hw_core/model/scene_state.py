@@ -1,0 +1,129 @@
+"""The simulator's recorded state on the dataset's grid: what a perfect view of the world holds.
+
+A simulated play episode records, once per step, every object's pose, the task's values (marks
+left, tilt, door angle, whether the handle is held, …), whether the robot touched an object
+(`/sim/object_state`), and the follower's measured joint positions and velocities
+(`/follower/state`). `hapticworld baseline --scene-state F` reads them at the F steps before
+each step beside the commands: everything a world model's frames could ever show it, and more
+(forces and speeds no camera sees), exact and never drifting. Its torque error is the floor a
+10 Hz predictor of that size reaches on this data, so it says which part of a target is the
+world model's to close and which no reading of the scene can. Only the measured torques are
+left out: they are what is predicted.
+
+Each state is a row of fixed columns (`SceneLayout`), the union over the training episodes of
+every task's object poses (7 numbers: x, y, z, qw, qx, qy, qz) and values, then the contact
+flag and the follower's q and dq; a column another task's object fills is 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hw_core.data.episode_reader import EpisodeReadError, read_episode
+from hw_core.model.dataset import PlayDataset, grid_indices
+from hw_core.model.evaluate import EvaluationError
+
+OBJECT_TOPIC = "/sim/object_state"   # hw_core.sim.episodes.OBJECT_TOPIC, read without importing MuJoCo
+N_JOINTS = 8
+
+
+@dataclass(frozen=True)
+class SceneLayout:
+    """The columns of a scene-state row: object poses and task values, each named task/kind/name."""
+    poses: tuple[str, ...]    # "task/object", 7 columns each
+    values: tuple[str, ...]   # "task/value", 1 column each
+
+    @property
+    def width(self) -> int:
+        return 7 * len(self.poses) + len(self.values) + 1 + 2 * N_JOINTS
+
+    def as_dict(self) -> dict:
+        return {"poses": list(self.poses), "values": list(self.values)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SceneLayout:
+        return cls(tuple(d["poses"]), tuple(d["values"]))
+
+
+def read_states(data_dir: Path | str, dataset: PlayDataset) -> list[list[tuple[dict, dict]]]:
+    """Per episode of `dataset` (read from `data_dir`), per grid row: the newest
+    (/sim/object_state, /follower/state) bodies at or before the row's time, as the dataset
+    holds its streams."""
+    data_dir, cfg = Path(data_dir), dataset.data_cfg
+    period_ns = int(round(1e9 / cfg.rate_hz))
+    out = []
+    for name, length in zip(dataset.names, dataset.lengths):
+        path = data_dir / name
+        try:
+            episode = read_episode(path)
+            topics = episode.topics()
+            if OBJECT_TOPIC not in topics:
+                raise EvaluationError(f"{path}: no {OBJECT_TOPIC}: --scene-state reads the simulator's recorded "
+                                      f"scene, which only simulated episodes (hapticworld sim play) carry")
+            action_topic = cfg.action_topic if cfg.action_topic in topics else cfg.action_fallback_topic
+            # The dataset's grid starts where all three of its streams have begun (dataset.load_episode).
+            start = max(next(iter(episode.messages(topic)))[0]
+                        for topic in (cfg.image_topic, action_topic, cfg.torque_topic))
+            objects = list(episode.messages(OBJECT_TOPIC))
+            follower = list(episode.messages(cfg.torque_topic))
+        except EpisodeReadError as exc:
+            raise EvaluationError(str(exc)) from None
+        grid = start + period_ns * np.arange(length, dtype=np.int64)
+        rows = [grid_indices(np.array([t for t, _ in stream], np.int64), grid) for stream in (objects, follower)]
+        if (rows[0] < 0).any():
+            raise EvaluationError(f"{path}: {OBJECT_TOPIC} starts after the episode's first step")
+        out.append([(objects[i][1], follower[j][1]) for i, j in zip(*rows)])
+    return out
+
+
+def layout_of(states: list[list[tuple[dict, dict]]]) -> SceneLayout:
+    """The columns every task of these episodes fills (sorted, so the same set gives the same layout)."""
+    poses, values = set(), set()
+    for episode in states:
+        for body, _ in episode[:1]:
+            poses |= {f"{body['task']}/{n}" for n in body["names"]}
+            values |= {f"{body['task']}/{n}" for n in body["value_names"]}
+    return SceneLayout(tuple(sorted(poses)), tuple(sorted(values)))
+
+
+def state_matrix(states: list[list[tuple[dict, dict]]], layout: SceneLayout) -> np.ndarray:
+    """Every row's scene state (N, layout.width) float32, episodes concatenated as the dataset's
+    rows. An object or value the layout lacks (a task it was not made on) is an error."""
+    pose_col = {name: 7 * i for i, name in enumerate(layout.poses)}
+    value_col = {name: 7 * len(layout.poses) + i for i, name in enumerate(layout.values)}
+    contact_col = 7 * len(layout.poses) + len(layout.values)
+    matrix = np.zeros((sum(len(e) for e in states), layout.width), np.float32)
+    row = 0
+    for episode in states:
+        for body, follower in episode:
+            task = body["task"]
+            poses = np.asarray(body["poses"], np.float32).reshape(-1, 7)
+            for name, pose in zip(body["names"], poses):
+                key = f"{task}/{name}"
+                if key not in pose_col:
+                    raise EvaluationError(f"{task}'s object {name!r} is not one this baseline was trained on "
+                                          f"(its scene columns: {', '.join(layout.poses)})")
+                matrix[row, pose_col[key]:pose_col[key] + 7] = pose
+            for name, value in zip(body["value_names"], body["values"]):
+                key = f"{task}/{name}"
+                if key not in value_col:
+                    raise EvaluationError(f"{task}'s value {name!r} is not one this baseline was trained on")
+                matrix[row, value_col[key]] = value
+            matrix[row, contact_col] = float(body["contact"])
+            matrix[row, contact_col + 1:contact_col + 1 + N_JOINTS] = follower["q"]
+            matrix[row, contact_col + 1 + N_JOINTS:] = follower["dq"]
+            row += 1
+    return matrix
+
+
+def state_stack(states: torch.Tensor, rows: torch.Tensor, episode_starts: torch.Tensor, steps: int) -> torch.Tensor:
+    """The `steps` states before each row, newest first, never before its episode's first (held
+    there, as frame_stack holds frames): states (N, D) → (len(rows), steps·D)."""
+    return torch.cat([states[torch.maximum(rows - k, episode_starts)] for k in range(1, steps + 1)], dim=1)
+
+
+__all__ = ["SceneLayout", "read_states", "layout_of", "state_matrix", "state_stack"]
