@@ -94,7 +94,8 @@ class CommandBaseline(nn.Module):
 
     def scene_input(self, states: torch.Tensor, rows: torch.Tensor, episode_starts: torch.Tensor) -> torch.Tensor:
         """Raw scene states (N, D) → the normalised states before each row (len(rows), scene_steps·D)."""
-        return state_stack((states - self.scene_mean) / self.scene_std, rows, episode_starts, self.scene_steps)
+        before = state_stack(states, rows, episode_starts, self.scene_steps)   # the rows read, not all N
+        return (before - self.scene_mean.repeat(self.scene_steps)) / self.scene_std.repeat(self.scene_steps)
 
     @torch.no_grad()
     def predict(self, actions: np.ndarray, frames: np.ndarray | None = None, start: int = 0,
