@@ -56,6 +56,14 @@ def test_each_row_reads_the_state_recorded_at_its_own_step(sim_play, tmp_path):
     assert not matrix[rows, :14].any()           # the box's columns: another task's object
     assert matrix[ds.starts[0]:ds.starts[0] + ds.lengths[0], :7].any()   # a box_pivot episode fills them
 
+    # Either half alone: the objects (poses, values, contact) or the arm (q, dq).
+    objects_only = state_matrix(states, layout_of(states, ("objects",)))
+    arm_only = state_matrix(states, layout_of(states, ("arm",)))
+    np.testing.assert_array_equal(np.concatenate([objects_only, arm_only], axis=1), matrix)
+    assert arm_only.shape[1] == 16
+    with pytest.raises(EvaluationError, match="scene parts hand: choose from objects, arm"):
+        layout_of(states, ("hand",))
+
     # A scene of a task the layout was not made on is refused by name.
     narrow = SceneLayout(("box_pivot/box", "box_pivot/fixture"), layout.values)
     with pytest.raises(EvaluationError, match="microwave's object '.*' is not one this baseline was trained on"):
@@ -128,9 +136,16 @@ def test_the_command_line_trains_saves_and_scores_a_scene_baseline(sim_play, tmp
     assert code == 0, err
     loaded = json.loads(out)
     assert loaded["torque_rmse_nm"] == pytest.approx(trained["torque_rmse_nm"])
+    assert trained["scene_parts"] == loaded["scene_parts"] == ["objects", "arm"]
+    code, out, err = cli(capsys, ["baseline", "--data", str(sim_play / "train"), "--eval", str(sim_play / "held"),
+                                  "--scene-state", "1", "--scene-parts", "arm", "--steps", "5", "--hidden", "8",
+                                  "--cache-dir", str(tmp_path / "cache"), "--json"])
+    assert code == 0, err
+    arm = json.loads(out)
+    assert arm["scene_parts"] == ["arm"] and arm["parameters"] < trained["parameters"]
     code, out, err = cli(capsys, ["baseline", "--load", str(save), "--eval", str(sim_play / "held"),
                           "--cache-dir", str(tmp_path / "cache")])
-    assert code == 0 and "scene state at the 2 steps before each step" in out
+    assert code == 0 and "(objects and arm) at the 2 steps before each step" in out
 
 
 def test_the_command_line_refuses_what_a_scene_baseline_cannot_do(sim_play, tmp_path, capsys):
@@ -141,6 +156,9 @@ def test_the_command_line_refuses_what_a_scene_baseline_cannot_do(sim_play, tmp_
     assert code == 2 and "one reference at a time" in err
     code, _, err = cli(capsys, ["baseline", "--data", str(sim_play / "train"), "--eval", held, "--scene-state", "9", *cache])
     assert code == 2 and "--scene-state 9" in err
+    code, _, err = cli(capsys, ["baseline", "--data", str(sim_play / "train"), "--eval", held, "--scene-parts", "arm",
+                                *cache])
+    assert code == 2 and "give --scene-state F" in err
     code, _, err = cli(capsys, ["baseline", "--data", str(sim_play / "train"), "--eval", held, "--scene-state", "1",
                         "--on-model-frames", "models/tiny4/model.pt", *cache])
     assert code == 2 and "reads the scene state, which a world model does not make" in err

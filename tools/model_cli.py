@@ -7,7 +7,7 @@
     hapticworld train head        --data DIR --init M --out DIR [--episodes 240]  (fit the head on the model's rollouts)
     hapticworld eval DIR [--model M] [--json] [--out DIR] [--episodes held-out|val|all]
     hapticworld baseline --data TRAIN_DIR --eval DIR [--history 8] [--frames F [--image-size S] [--on-model-frames M]]
-                         [--scene-state F]
+                         [--scene-state F [--scene-parts objects,arm]]
                          [--json] [--save FILE]                                 (commands-only torque, frames reference)
 
 Several GPUs (or CPU processes): `torchrun --nproc-per-node N -m tools.cli train dynamics …`.
@@ -97,7 +97,8 @@ def cmd_baseline(args) -> int:
 
     # How to train one means nothing to a loaded baseline, and how to roll a model out nothing without one.
     training = {"--history": args.history, "--steps": args.steps, "--hidden": args.hidden,
-                "--batch-size": args.batch_size, "--frames": args.frames, "--scene-state": args.scene_state}
+                "--batch-size": args.batch_size, "--frames": args.frames, "--scene-state": args.scene_state,
+                "--scene-parts": args.scene_parts}
     rolling = {"--segment": args.segment, "--whole/--no-whole": args.whole}   # None: not given
     if args.load is not None and any(v is not None for v in training.values()):
         given = [k for k, v in training.items() if v is not None]
@@ -108,7 +109,7 @@ def cmd_baseline(args) -> int:
     # only what was given: command_baseline's own defaults for the rest
     given = {"history": args.history, "steps": args.steps, "hidden": args.hidden, "batch_size": args.batch_size,
              "frames": args.frames, "segment": args.segment, "whole_episodes": args.whole,
-             "scene_state": args.scene_state}
+             "scene_state": args.scene_state, "scene_parts": args.scene_parts}
     try:
         result = command_baseline(args.data, args.eval, episodes=args.episodes, cache_dir=args.cache_dir,
                                   save=args.save, free_motion_dir=args.free_motion, load=args.load,  # progress on stderr
@@ -222,6 +223,9 @@ def register(sub) -> None:
                       help="also read the simulator's recorded scene (object poses, task values, contact, the "
                            "follower's q and dq) at the F steps before each step (default 0): the floor of the "
                            "torque error any reading of the scene leaves")
+    base.add_argument("--scene-parts", type=lambda v: tuple(v.split(",")), metavar="PARTS",
+                      help="with --scene-state: objects (poses, task values, contact), arm (the follower's q, dq) "
+                           "or objects,arm (default)")
     base.add_argument("--image-size", type=int, metavar="S",
                       help="with --frames: read the episodes' frames at S px (default 64, or M's with --on-model-frames)")
     base.add_argument("--on-model-frames", type=Path, metavar="M",

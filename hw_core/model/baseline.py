@@ -41,7 +41,7 @@ from hw_core.model.config import ModelConfig, TrainConfig, get_config
 from hw_core.model.dataset import PlayDataset
 from hw_core.model.evaluate import CONTACT_MIN_PEAK_NM, EvaluationError, free_motion_replays, torque_figures
 from hw_core.model.progress import ProgressBar
-from hw_core.model.scene_state import SceneLayout, layout_of, read_states, state_matrix, state_stack
+from hw_core.model.scene_state import SCENE_PARTS, SceneLayout, layout_of, read_states, state_matrix, state_stack
 from hw_core.model.seeds import held_out_names
 from hw_core.model.dynamics import command_features
 from hw_core.model.train import episode_command_features, learning_rate_factor
@@ -194,7 +194,8 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
                      show_progress: bool = True, save: Path | str | None = None,
                      free_motion_dir: Path | str | None = None, load: Path | str | None = None,
                      frames: int = 0, on_model_frames: Path | str | None = None, segment: int = 50,
-                     whole_episodes: bool = True, image_size: int | None = None, scene_state: int = 0) -> dict:
+                     whole_episodes: bool = True, image_size: int | None = None, scene_state: int = 0,
+                     scene_parts: tuple[str, ...] | None = None) -> dict:
     """Fit the baseline on TRAIN_DIR's training split, score it on EVAL_DIR; the figures as a
     dict (and the trained baseline in `save`, if given). With `load`, no training: the saved
     baseline is scored (train_dir is then not read)."""
@@ -207,6 +208,9 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     if not 0 <= scene_state <= 8:
         raise EvaluationError(f"--scene-state {scene_state}: the recorded scene states read before each step, "
                               f"0 (none) to 8")
+    if scene_parts is not None and not scene_state:
+        raise EvaluationError(f"--scene-parts {','.join(scene_parts)}: which scene columns --scene-state F reads; "
+                              f"give --scene-state F")
     if scene_state and frames:
         raise EvaluationError(f"--frames {frames} and --scene-state {scene_state}: one reference at a time (the "
                               f"scene state already holds all that a frame shows)")
@@ -248,6 +252,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
                                                                segment, whole_episodes, show_progress)
         return {"baseline": _kind(baseline.frames, baseline.scene_steps), "frames": baseline.frames,
                 "scene_state": baseline.scene_steps, "history": baseline.history,
+                "scene_parts": list(baseline.scene_layout.parts) if baseline.scene_layout else None,
                 "hidden": baseline.hidden,
                 "parameters": baseline.parameter_count, "loaded": str(load), "data": str(eval_dir),
                 "episodes": len(names), "episode_split": episodes, **figures}
@@ -260,7 +265,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     scene = None
     if scene_state:
         train_states = read_states(train_dir, train)
-        layout = layout_of(train_states)
+        layout = layout_of(train_states, tuple(scene_parts or SCENE_PARTS))
         scene = (scene_state, layout, state_matrix(train_states, layout))
         held_scene = state_matrix(read_states(eval_dir, held), layout)
     baseline = fit_baseline(train, history=history, hidden=hidden, steps=steps, batch_size=batch_size, lr=lr,
@@ -273,6 +278,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     if save is not None:
         save_baseline(baseline, save)
     return {"baseline": _kind(frames, scene_state), "frames": frames, "scene_state": scene_state,
+            "scene_parts": list(baseline.scene_layout.parts) if baseline.scene_layout else None,
             "history": history, "hidden": hidden,
             "parameters": baseline.parameter_count,
             "saved": None if save is None else str(save), "steps": steps, "train_data": str(train_dir),
@@ -432,8 +438,9 @@ def format_baseline(result: dict) -> str:
                f"{result['steps']} steps, {result['train_episodes']} training episodes of {result['train_data']}")
     what = (f"commands + {result['frames']} recorded frames before each step (re-anchored every step: a reference, "
             f"not a world model)" if result.get("frames") else
-            f"commands + the simulator's scene state at the {result['scene_state']} steps before each step (exact "
-            f"every step: the floor any reading of the scene leaves)" if result.get("scene_state") else "commands-only")
+            f"commands + the simulator's scene state ({' and '.join(result.get('scene_parts') or ['objects', 'arm'])}) "
+            f"at the {result['scene_state']} steps before each step (exact every step: the floor any reading of the "
+            f"scene leaves)" if result.get("scene_state") else "commands-only")
     lines = [f"{what} MLP (history {result['history']}, {trained})",
              f"  held-out episodes      {result['episodes']} ({result['episode_split']}) of {result['data']}",
              f"  torque RMSE            {result['torque_rmse_nm']:.3f} N·m",

@@ -12,7 +12,9 @@ left out: they are what is predicted.
 
 Each state is a row of fixed columns (`SceneLayout`), the union over the training episodes of
 every task's object poses (7 numbers: x, y, z, qw, qx, qy, qz) and values, then the contact
-flag and the follower's q and dq; a column another task's object fills is 0.
+flag and the follower's q and dq; a column another task's object fills is 0. `parts` keeps
+one of the two halves: "objects" (poses, values, contact: the scene without the arm) or "arm"
+(the follower's q and dq: the arm's own motion, which the frames show too).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from hw_core.model.evaluate import EvaluationError
 
 OBJECT_TOPIC = "/sim/object_state"   # hw_core.sim.episodes.OBJECT_TOPIC, read without importing MuJoCo
 N_JOINTS = 8
+SCENE_PARTS = ("objects", "arm")
 
 
 @dataclass(frozen=True)
@@ -36,17 +39,27 @@ class SceneLayout:
     """The columns of a scene-state row: object poses and task values, each named task/kind/name."""
     poses: tuple[str, ...]    # "task/object", 7 columns each
     values: tuple[str, ...]   # "task/value", 1 column each
+    parts: tuple[str, ...] = SCENE_PARTS
+
+    def __post_init__(self):
+        if not self.parts or set(self.parts) - set(SCENE_PARTS):
+            raise EvaluationError(f"scene parts {','.join(self.parts) or '(none)'}: choose from "
+                                  f"{', '.join(SCENE_PARTS)} (default both)")
+
+    @property
+    def object_width(self) -> int:   # poses, values and the contact flag
+        return (7 * len(self.poses) + len(self.values) + 1) if "objects" in self.parts else 0
 
     @property
     def width(self) -> int:
-        return 7 * len(self.poses) + len(self.values) + 1 + 2 * N_JOINTS
+        return self.object_width + (2 * N_JOINTS if "arm" in self.parts else 0)
 
     def as_dict(self) -> dict:
-        return {"poses": list(self.poses), "values": list(self.values)}
+        return {"poses": list(self.poses), "values": list(self.values), "parts": list(self.parts)}
 
     @classmethod
     def from_dict(cls, d: dict) -> SceneLayout:
-        return cls(tuple(d["poses"]), tuple(d["values"]))
+        return cls(tuple(d["poses"]), tuple(d["values"]), tuple(d.get("parts", SCENE_PARTS)))
 
 
 def read_states(data_dir: Path | str, dataset: PlayDataset) -> list[list[tuple[dict, dict]]]:
@@ -80,14 +93,14 @@ def read_states(data_dir: Path | str, dataset: PlayDataset) -> list[list[tuple[d
     return out
 
 
-def layout_of(states: list[list[tuple[dict, dict]]]) -> SceneLayout:
+def layout_of(states: list[list[tuple[dict, dict]]], parts: tuple[str, ...] = SCENE_PARTS) -> SceneLayout:
     """The columns every task of these episodes fills (sorted, so the same set gives the same layout)."""
     poses, values = set(), set()
     for episode in states:
         for body, _ in episode[:1]:
             poses |= {f"{body['task']}/{n}" for n in body["names"]}
             values |= {f"{body['task']}/{n}" for n in body["value_names"]}
-    return SceneLayout(tuple(sorted(poses)), tuple(sorted(values)))
+    return SceneLayout(tuple(sorted(poses)), tuple(sorted(values)), tuple(parts))
 
 
 def state_matrix(states: list[list[tuple[dict, dict]]], layout: SceneLayout) -> np.ndarray:
@@ -96,8 +109,8 @@ def state_matrix(states: list[list[tuple[dict, dict]]], layout: SceneLayout) -> 
     pose_col = {name: 7 * i for i, name in enumerate(layout.poses)}
     value_col = {name: 7 * len(layout.poses) + i for i, name in enumerate(layout.values)}
     contact_col = 7 * len(layout.poses) + len(layout.values)
-    matrix = np.zeros((sum(len(e) for e in states), layout.width), np.float32)
-    row = 0
+    full = np.zeros((sum(len(e) for e in states), contact_col + 1 + 2 * N_JOINTS), np.float32)
+    matrix, row = full, 0
     for episode in states:
         for body, follower in episode:
             task = body["task"]
@@ -117,7 +130,9 @@ def state_matrix(states: list[list[tuple[dict, dict]]], layout: SceneLayout) -> 
             matrix[row, contact_col + 1:contact_col + 1 + N_JOINTS] = follower["q"]
             matrix[row, contact_col + 1 + N_JOINTS:] = follower["dq"]
             row += 1
-    return matrix
+    keep = ([slice(0, contact_col + 1)] if "objects" in layout.parts else []) + \
+           ([slice(contact_col + 1, None)] if "arm" in layout.parts else [])
+    return np.concatenate([full[:, k] for k in keep], axis=1)
 
 
 def state_stack(states: torch.Tensor, rows: torch.Tensor, episode_starts: torch.Tensor, steps: int) -> torch.Tensor:
@@ -126,4 +141,4 @@ def state_stack(states: torch.Tensor, rows: torch.Tensor, episode_starts: torch.
     return torch.cat([states[torch.maximum(rows - k, episode_starts)] for k in range(1, steps + 1)], dim=1)
 
 
-__all__ = ["SceneLayout", "read_states", "layout_of", "state_matrix", "state_stack"]
+__all__ = ["SCENE_PARTS", "SceneLayout", "read_states", "layout_of", "state_matrix", "state_stack"]
