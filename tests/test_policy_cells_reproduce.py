@@ -33,7 +33,7 @@ def assert_same_trials(ran: list[dict], shipped: list[dict]):
     assert len(ran) == len(shipped)
     for new, old in zip(ran, shipped):
         assert {k: new.get(k) for k in OUTCOME if k in old} == {k: old[k] for k in OUTCOME if k in old}
-        if old.get("judge_p") is not None:   # the judge's verdict on every frame, as saved (3 decimals)
+        if old.get("judge_p") is not None:   # the judge's verdict on every frame, as saved (rounded)
             assert new["judge_p"] == pytest.approx(old["judge_p"], abs=1.5e-3)
 
 

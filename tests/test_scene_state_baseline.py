@@ -1,5 +1,5 @@
 """The baseline that also reads the simulator's recorded scene state (`hapticworld baseline
---scene-state F`): the floor of the torque error that any reading of the scene leaves."""
+--scene-state F`): what exact knowledge of the scene gives a predictor of the control's size."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def sim_play(tmp_path_factory):
     for task, seed in (("box_pivot", 4), ("microwave", 5)):
         assert main(["sim", "play", "--task", task, "--episodes", "2", "--seed", str(seed), "--out",
                      str(root / "train"), "--duration", "2.0"]) == 0
-    assert main(["sim", "play", "--task", "microwave", "--episodes", "1", "--seed", "6", "--out", str(root / "held"),
+    assert main(["sim", "play", "--task", "microwave", "--episodes", "2", "--seed", "6", "--out", str(root / "held"),
                  "--duration", "2.0"]) == 0
     return root
 
@@ -61,7 +61,7 @@ def test_each_row_reads_the_state_recorded_at_its_own_step(sim_play, tmp_path):
     arm_only = state_matrix(states, layout_of(states, ("arm",)))
     np.testing.assert_array_equal(np.concatenate([objects_only, arm_only], axis=1), matrix)
     assert arm_only.shape[1] == 16
-    with pytest.raises(EvaluationError, match="scene parts hand: choose from objects, arm"):
+    with pytest.raises(EvaluationError, match="--scene-parts hand: choose from objects, arm"):
         layout_of(states, ("hand",))
 
     # A scene of a task the layout was not made on is refused by name.
@@ -104,6 +104,10 @@ def test_the_scene_baseline_reads_what_only_the_scene_tells_and_saves_what_it_re
     scene_err = np.abs(scene.predict(held.actions[:40], scene=held_states[:40])[rows] - truth).mean()
     commands_err = np.abs(commands.predict(held.actions[:40])[rows] - truth).mean()
     assert scene_err < 0.3 * commands_err
+    # scored as the CLI scores it, episode by episode: each episode reads its own rows' states
+    from hw_core.model.baseline import score_baseline
+    scored = score_baseline(scene, held, held.names, None, 1, held_states)
+    assert scored["torque_rmse_nm"] < 0.3 * score_baseline(commands, held, held.names, None, 1)["torque_rmse_nm"]
 
     loaded = load_baseline(save_baseline(scene, tmp_path / "scene.pt"))
     assert loaded.scene_steps == 1 and loaded.scene_layout == layout
@@ -138,11 +142,15 @@ def test_the_command_line_trains_saves_and_scores_a_scene_baseline(sim_play, tmp
     assert loaded["torque_rmse_nm"] == pytest.approx(trained["torque_rmse_nm"])
     assert trained["scene_parts"] == loaded["scene_parts"] == ["objects", "arm"]
     code, out, err = cli(capsys, ["baseline", "--data", str(sim_play / "train"), "--eval", str(sim_play / "held"),
-                                  "--scene-state", "1", "--scene-parts", "arm", "--steps", "5", "--hidden", "8",
+                                  "--scene-state", "2", "--scene-parts", "arm", "--steps", "5", "--hidden", "16",
                                   "--cache-dir", str(tmp_path / "cache"), "--json"])
     assert code == 0, err
     arm = json.loads(out)
-    assert arm["scene_parts"] == ["arm"] and arm["parameters"] < trained["parameters"]
+    # the first layer reads the arm's 16 columns of each of the 2 steps, not the objects' too
+    cfg = get_config("tiny")
+    train = PlayDataset.from_directory(sim_play / "train", cfg.data, cfg.image_size, cache_dir=tmp_path / "cache")
+    object_width = layout_of(read_states(sim_play / "train", train), ("objects",)).width
+    assert arm["scene_parts"] == ["arm"] and trained["parameters"] - arm["parameters"] == 16 * 2 * object_width
     code, out, err = cli(capsys, ["baseline", "--load", str(save), "--eval", str(sim_play / "held"),
                           "--cache-dir", str(tmp_path / "cache")])
     assert code == 0 and "(objects and arm) at the 2 steps before each step" in out
@@ -167,3 +175,10 @@ def test_the_command_line_refuses_what_a_scene_baseline_cannot_do(sim_play, tmp_
     code, _, err = cli(capsys, ["baseline", "--data", str(other), "--eval", str(other), "--scene-state", "1",
                         "--steps", "5", *cache])
     assert code == 2 and "no /sim/object_state" in err and "hapticworld sim play" in err
+    # the arm alone needs no simulator: the follower's q and dq are in every recording
+    code, _, err = cli(capsys, ["baseline", "--data", str(other), "--eval", str(other), "--scene-state", "1",
+                                "--scene-parts", "arm", "--steps", "5", "--hidden", "8", *cache])
+    assert code == 0, err
+    code, _, err = cli(capsys, ["baseline", "--data", str(other), "--eval", str(other), "--scene-state", "1",
+                                "--scene-parts", "hand", *cache])
+    assert code == 2 and "--scene-parts hand: choose from objects, arm" in err

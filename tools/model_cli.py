@@ -221,8 +221,8 @@ def register(sub) -> None:
                            "commands only): what the frames tell beyond the commands, re-anchored every step")
     base.add_argument("--scene-state", type=int, metavar="F",
                       help="also read the simulator's recorded scene (object poses, task values, contact, the "
-                           "follower's q and dq) at the F steps before each step (default 0): the floor of the "
-                           "torque error any reading of the scene leaves")
+                           "follower's q and dq) at the F steps before each step (default 0): what exact "
+                           "knowledge of the scene gives")
     base.add_argument("--scene-parts", type=lambda v: tuple(v.split(",")), metavar="PARTS",
                       help="with --scene-state: objects (poses, task values, contact), arm (the follower's q, dq) "
                            "or objects,arm (default)")

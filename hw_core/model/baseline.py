@@ -24,8 +24,8 @@ perfect. `--on-model-frames M` scores it on M's own rolled-out frames instead.
 
 `--scene-state F` is the third: the commands beside the simulator's recorded state at the F
 steps before each step (hw_core/model/scene_state.py: every object's pose, the task's values,
-contact, the follower's q and dq), exact every step. What no frame can beat: the floor of the
-torque error that any reading of the scene leaves at this size.
+contact, the follower's q and dq), exact every step: what exact knowledge of the scene gives
+a predictor of this size.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from hw_core.model.config import ModelConfig, TrainConfig, get_config
 from hw_core.model.dataset import PlayDataset
 from hw_core.model.evaluate import CONTACT_MIN_PEAK_NM, EvaluationError, free_motion_replays, torque_figures
 from hw_core.model.progress import ProgressBar
-from hw_core.model.scene_state import SCENE_PARTS, SceneLayout, layout_of, read_states, state_matrix, state_stack
+from hw_core.model.scene_state import SCENE_PARTS, SceneLayout, check_parts, layout_of, read_states, state_matrix, state_stack
 from hw_core.model.seeds import held_out_names
 from hw_core.model.dynamics import command_features
 from hw_core.model.train import episode_command_features, learning_rate_factor
@@ -211,9 +211,9 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     if scene_parts is not None and not scene_state:
         raise EvaluationError(f"--scene-parts {','.join(scene_parts)}: which scene columns --scene-state F reads; "
                               f"give --scene-state F")
+    scene_parts = check_parts(tuple(scene_parts)) if scene_parts is not None else SCENE_PARTS
     if scene_state and frames:
-        raise EvaluationError(f"--frames {frames} and --scene-state {scene_state}: one reference at a time (the "
-                              f"scene state already holds all that a frame shows)")
+        raise EvaluationError(f"--frames {frames} and --scene-state {scene_state}: one reference at a time")
     if episodes not in ("val", "all"):
         raise EvaluationError(f"--episodes {episodes!r}: use val or all")
     loaded = None if load is None else load_baseline(load)
@@ -245,7 +245,7 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
     if loaded is not None:
         baseline = loaded
         if baseline.scene_steps:
-            held_scene = state_matrix(read_states(eval_dir, held), baseline.scene_layout)
+            held_scene = state_matrix(read_states(eval_dir, held, baseline.scene_layout.parts), baseline.scene_layout)
         figures = score_baseline(baseline, held, names, free, cfg.window - 1, held_scene)
         if on_model_frames is not None:
             figures["on_model_frames"] = score_on_model_frames(baseline, world, on_model_frames, held, names, free,
@@ -264,10 +264,10 @@ def command_baseline(train_dir: Path | str, eval_dir: Path | str, *, history: in
                               f"hw_core/model/seeds.py); train on a folder of training seeds only")
     scene = None
     if scene_state:
-        train_states = read_states(train_dir, train)
-        layout = layout_of(train_states, tuple(scene_parts or SCENE_PARTS))
+        train_states = read_states(train_dir, train, scene_parts)
+        layout = layout_of(train_states, scene_parts)
         scene = (scene_state, layout, state_matrix(train_states, layout))
-        held_scene = state_matrix(read_states(eval_dir, held), layout)
+        held_scene = state_matrix(read_states(eval_dir, held, scene_parts), layout)
     baseline = fit_baseline(train, history=history, hidden=hidden, steps=steps, batch_size=batch_size, lr=lr,
                             final_lr_fraction=final_lr_fraction, seed=seed, frames=frames, scene=scene,
                             show_progress=show_progress)
@@ -322,7 +322,9 @@ def fit_baseline(train: PlayDataset, *, history: int = 8, hidden: int = 256, ste
     if scene_steps:
         states = torch.from_numpy(states)
         baseline.scene_mean.copy_(states[rows].mean(0))
-        baseline.scene_std.copy_(states[rows].std(0).clamp_min(1e-3))   # a column that never moves stays 0
+        std = states[rows].std(0)
+        # a column that never moves in training (a mark's orientation) is left unscaled, not blown up
+        baseline.scene_std.copy_(torch.where(std > 1e-3, std, torch.ones_like(std)))
     optimizer = torch.optim.AdamW(baseline.parameters(), lr=lr, weight_decay=1e-4)
     # Annealed as the world model's final runs are, so that the control is as well trained.
     schedule = TrainConfig(lr=lr, warmup_steps=1, final_lr_fraction=final_lr_fraction)
@@ -439,8 +441,8 @@ def format_baseline(result: dict) -> str:
     what = (f"commands + {result['frames']} recorded frames before each step (re-anchored every step: a reference, "
             f"not a world model)" if result.get("frames") else
             f"commands + the simulator's scene state ({' and '.join(result.get('scene_parts') or ['objects', 'arm'])}) "
-            f"at the {result['scene_state']} steps before each step (exact every step: the floor any reading of the "
-            f"scene leaves)" if result.get("scene_state") else "commands-only")
+            f"at the {result['scene_state']} steps before each step (exact every step: what exact knowledge of the "
+            f"scene gives)" if result.get("scene_state") else "commands-only")
     lines = [f"{what} MLP (history {result['history']}, {trained})",
              f"  held-out episodes      {result['episodes']} ({result['episode_split']}) of {result['data']}",
              f"  torque RMSE            {result['torque_rmse_nm']:.3f} N·m",

@@ -5,10 +5,10 @@ left, tilt, door angle, whether the handle is held, …), whether the robot touc
 (`/sim/object_state`), and the follower's measured joint positions and velocities
 (`/follower/state`). `hapticworld baseline --scene-state F` reads them at the F steps before
 each step beside the commands: everything a world model's frames could ever show it, and more
-(forces and speeds no camera sees), exact and never drifting. Its torque error is the floor a
-10 Hz predictor of that size reaches on this data, so it says which part of a target is the
-world model's to close and which no reading of the scene can. Only the measured torques are
-left out: they are what is predicted.
+(forces and speeds no camera sees), exact and never drifting. Its torque error is what a 10 Hz
+predictor of that size, trained that way, reaches on this data when it knows the scene exactly:
+a reference for which part of a target a world model could close by reading the scene better.
+Only the measured torques are left out: they are what is predicted.
 
 Each state is a row of fixed columns (`SceneLayout`), the union over the training episodes of
 every task's object poses (7 numbers: x, y, z, qw, qx, qy, qz) and values, then the contact
@@ -42,9 +42,7 @@ class SceneLayout:
     parts: tuple[str, ...] = SCENE_PARTS
 
     def __post_init__(self):
-        if not self.parts or set(self.parts) - set(SCENE_PARTS):
-            raise EvaluationError(f"scene parts {','.join(self.parts) or '(none)'}: choose from "
-                                  f"{', '.join(SCENE_PARTS)} (default both)")
+        check_parts(self.parts)
 
     @property
     def object_width(self) -> int:   # poses, values and the contact flag
@@ -62,41 +60,59 @@ class SceneLayout:
         return cls(tuple(d["poses"]), tuple(d["values"]), tuple(d.get("parts", SCENE_PARTS)))
 
 
-def read_states(data_dir: Path | str, dataset: PlayDataset) -> list[list[tuple[dict, dict]]]:
+def check_parts(parts: tuple[str, ...]) -> tuple[str, ...]:
+    if not parts or set(parts) - set(SCENE_PARTS):
+        raise EvaluationError(f"--scene-parts {','.join(parts) or '(none)'}: choose from "
+                              f"{', '.join(SCENE_PARTS)}, or both (the default: objects,arm)")
+    return tuple(parts)
+
+
+def read_states(data_dir: Path | str, dataset: PlayDataset,
+                parts: tuple[str, ...] = SCENE_PARTS) -> list[list[tuple[dict | None, dict]]]:
     """Per episode of `dataset` (read from `data_dir`), per grid row: the newest
     (/sim/object_state, /follower/state) bodies at or before the row's time, as the dataset
-    holds its streams."""
+    holds its streams. Without the "objects" part the object state is not read (None): the arm
+    alone needs no simulator."""
     data_dir, cfg = Path(data_dir), dataset.data_cfg
     period_ns = int(round(1e9 / cfg.rate_hz))
     out = []
     for name, length in zip(dataset.names, dataset.lengths):
+        if not length:   # an episode whose streams never overlap has no rows
+            out.append([])
+            continue
         path = data_dir / name
         try:
             episode = read_episode(path)
             topics = episode.topics()
-            if OBJECT_TOPIC not in topics:
+            if "objects" in parts and OBJECT_TOPIC not in topics:
                 raise EvaluationError(f"{path}: no {OBJECT_TOPIC}: --scene-state reads the simulator's recorded "
-                                      f"scene, which only simulated episodes (hapticworld sim play) carry")
+                                      f"scene, which only simulated episodes (hapticworld sim play) carry "
+                                      f"(--scene-parts arm reads the follower's state alone)")
             action_topic = cfg.action_topic if cfg.action_topic in topics else cfg.action_fallback_topic
             # The dataset's grid starts where all three of its streams have begun (dataset.load_episode).
             start = max(next(iter(episode.messages(topic)))[0]
                         for topic in (cfg.image_topic, action_topic, cfg.torque_topic))
-            objects = list(episode.messages(OBJECT_TOPIC))
+            objects = list(episode.messages(OBJECT_TOPIC)) if "objects" in parts else []
             follower = list(episode.messages(cfg.torque_topic))
         except EpisodeReadError as exc:
             raise EvaluationError(str(exc)) from None
         grid = start + period_ns * np.arange(length, dtype=np.int64)
-        rows = [grid_indices(np.array([t for t, _ in stream], np.int64), grid) for stream in (objects, follower)]
-        if (rows[0] < 0).any():
-            raise EvaluationError(f"{path}: {OBJECT_TOPIC} starts after the episode's first step")
-        out.append([(objects[i][1], follower[j][1]) for i, j in zip(*rows)])
+        follower_rows = grid_indices(np.array([t for t, _ in follower], np.int64), grid)
+        if "objects" in parts:
+            object_rows = grid_indices(np.array([t for t, _ in objects], np.int64), grid)
+            if (object_rows < 0).any():
+                raise EvaluationError(f"{path}: {OBJECT_TOPIC} starts after the episode's first step")
+            out.append([(objects[i][1], follower[j][1]) for i, j in zip(object_rows, follower_rows)])
+        else:
+            out.append([(None, follower[j][1]) for j in follower_rows])
     return out
 
 
 def layout_of(states: list[list[tuple[dict, dict]]], parts: tuple[str, ...] = SCENE_PARTS) -> SceneLayout:
     """The columns every task of these episodes fills (sorted, so the same set gives the same layout)."""
+    parts = check_parts(parts)
     poses, values = set(), set()
-    for episode in states:
+    for episode in states if "objects" in parts else []:
         for body, _ in episode[:1]:
             poses |= {f"{body['task']}/{n}" for n in body["names"]}
             values |= {f"{body['task']}/{n}" for n in body["value_names"]}
@@ -111,8 +127,14 @@ def state_matrix(states: list[list[tuple[dict, dict]]], layout: SceneLayout) -> 
     contact_col = 7 * len(layout.poses) + len(layout.values)
     full = np.zeros((sum(len(e) for e in states), contact_col + 1 + 2 * N_JOINTS), np.float32)
     matrix, row = full, 0
+    objects = "objects" in layout.parts
     for episode in states:
         for body, follower in episode:
+            matrix[row, contact_col + 1:contact_col + 1 + N_JOINTS] = follower["q"]
+            matrix[row, contact_col + 1 + N_JOINTS:] = follower["dq"]
+            row += 1
+            if not objects:
+                continue
             task = body["task"]
             poses = np.asarray(body["poses"], np.float32).reshape(-1, 7)
             for name, pose in zip(body["names"], poses):
@@ -120,16 +142,13 @@ def state_matrix(states: list[list[tuple[dict, dict]]], layout: SceneLayout) -> 
                 if key not in pose_col:
                     raise EvaluationError(f"{task}'s object {name!r} is not one this baseline was trained on "
                                           f"(its scene columns: {', '.join(layout.poses)})")
-                matrix[row, pose_col[key]:pose_col[key] + 7] = pose
+                matrix[row - 1, pose_col[key]:pose_col[key] + 7] = pose
             for name, value in zip(body["value_names"], body["values"]):
                 key = f"{task}/{name}"
                 if key not in value_col:
                     raise EvaluationError(f"{task}'s value {name!r} is not one this baseline was trained on")
-                matrix[row, value_col[key]] = value
-            matrix[row, contact_col] = float(body["contact"])
-            matrix[row, contact_col + 1:contact_col + 1 + N_JOINTS] = follower["q"]
-            matrix[row, contact_col + 1 + N_JOINTS:] = follower["dq"]
-            row += 1
+                matrix[row - 1, value_col[key]] = value
+            matrix[row - 1, contact_col] = float(body["contact"])
     keep = ([slice(0, contact_col + 1)] if "objects" in layout.parts else []) + \
            ([slice(contact_col + 1, None)] if "arm" in layout.parts else [])
     return np.concatenate([full[:, k] for k in keep], axis=1)
@@ -141,4 +160,4 @@ def state_stack(states: torch.Tensor, rows: torch.Tensor, episode_starts: torch.
     return torch.cat([states[torch.maximum(rows - k, episode_starts)] for k in range(1, steps + 1)], dim=1)
 
 
-__all__ = ["SCENE_PARTS", "SceneLayout", "read_states", "layout_of", "state_matrix", "state_stack"]
+__all__ = ["SCENE_PARTS", "SceneLayout", "check_parts", "read_states", "layout_of", "state_matrix", "state_stack"]
