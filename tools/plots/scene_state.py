@@ -13,7 +13,8 @@ os.chdir(run_dir)
 tasks = ["wipe", "box_pivot", "kettlebell", "microwave"]
 runs = [(n, l) for n, l in [("commands_h900_18k", "commands (width 900, 18k steps)"), ("frames", "recorded frames + commands (6k steps)"),
                             ("objects2_h900_18k", "scene: objects"), ("arm2_h900_18k", "scene: arm"),
-                            ("scene2_h900_18k", "scene: objects + arm"), ("scene2_h900_54k", "objects + arm, 54k steps")]]
+                            ("scene2_h900_18k", "scene: objects + arm"), ("scene2_h900_54k", "objects + arm, 54k steps"),
+                            ("scene2_h2048_18k", "objects + arm, width 2048")]]
 # the frames baseline of session 18 (its runs' folder beside this one)
 FRAMES = {"dev": "../frames17/dev_{t}_frames_on_tiny4.json", "test": "../frames17/test_{t}_frames_baseline.json"}
 def load(n, t):
