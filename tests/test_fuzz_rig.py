@@ -135,9 +135,12 @@ def test_the_wire_held_and_nothing_crashed(rig):
     for i in range(8):
         mapping = motor_type(wire.motor_types[i])
         # Two steps of the frame's torque quantisation, and the clock: the leader's dt is taken
-        # at the top of its cycle, the log's when the cycle's first frame goes out, up to a
-        # couple of ms apart on a busy machine (60 N·m/s × 2 ms).
-        tol = 2 * quantisation_step(-mapping.t_max, mapping.t_max, 12) + rate * 0.002
+        # at the top of its cycle, the log's when the cycle's first frame goes out, some ms
+        # apart on a busy machine (2.5 ms seen in CI on 2026-12-25, under this test's flood).
+        # So the allowance reads the log's gap plus that skew, but never more than the leader's
+        # own dt bound: a stalled loop still gains nothing, exactly.
+        quantisation = 2 * quantisation_step(-mapping.t_max, mapping.t_max, 12)
+        tol, skew_s = quantisation + rate * 0.002, 0.005
         previous = None
         for t, cmd, feedback in wire.joint(i):
             assert cmd.kp == 0 and cmd.kd == 0, (i, cmd)      # the leader is torque-only
@@ -147,6 +150,6 @@ def test_the_wire_held_and_nothing_crashed(rig):
             assert abs(feedback) <= feedback_clamp[i] + tol, (i, t, feedback)
             if previous is not None:
                 t0, fb0 = previous
-                allowance = rate * min(t - t0, max_dt) + tol
+                allowance = rate * min(t - t0 + skew_s, max_dt) + quantisation
                 assert min(fb0, 0) - allowance <= feedback <= max(fb0, 0) + allowance, (i, t, fb0, feedback)
             previous = (t, feedback)
