@@ -113,11 +113,11 @@ class CommandBaseline(nn.Module):
                                  f"step: give the episode's states ({len(actions)})")
             rows = torch.arange(len(actions))
             s = self.scene_input(torch.as_tensor(np.asarray(scene, np.float32)), rows, torch.zeros_like(rows))
-            tau = (self.net(torch.cat([x, s], dim=1)) * self.tau_std + self.tau_mean).numpy().astype(np.float64)
+            tau = self.newton_metres(self(x, scene=s))
             tau[:start] = np.nan
             return tau
         if self.frame_encoder is None:
-            return (self.net(x) * self.tau_std + self.tau_mean).numpy().astype(np.float64)
+            return self.newton_metres(self(x))
         if frames is None or len(frames) != len(actions):
             raise ValueError(f"this baseline reads the {self.frames} recorded frames before each step: give the "
                              f"episode's frames ({len(actions)}), not {None if frames is None else len(frames)}")
@@ -129,8 +129,12 @@ class CommandBaseline(nn.Module):
                for chunk in rows.split(512)]
         tau = np.full((len(actions), 8), np.nan)
         if out:
-            tau[start:] = (torch.cat(out) * self.tau_std + self.tau_mean).numpy()
+            tau[start:] = self.newton_metres(torch.cat(out))
         return tau
+
+    def newton_metres(self, normalised: torch.Tensor) -> np.ndarray:
+        """The net's normalised torques (N, 8) → N·m, float64."""
+        return (normalised * self.tau_std + self.tau_mean).numpy().astype(np.float64)
 
 
 FRAME_FEATURES = 64 * 4 * 4

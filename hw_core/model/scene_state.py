@@ -126,30 +126,28 @@ def state_matrix(states: list[list[tuple[dict, dict]]], layout: SceneLayout) -> 
     value_col = {name: 7 * len(layout.poses) + i for i, name in enumerate(layout.values)}
     contact_col = 7 * len(layout.poses) + len(layout.values)
     full = np.zeros((sum(len(e) for e in states), contact_col + 1 + 2 * N_JOINTS), np.float32)
-    matrix, row = full, 0
     objects = "objects" in layout.parts
-    for episode in states:
-        for body, follower in episode:
-            matrix[row, contact_col + 1:contact_col + 1 + N_JOINTS] = follower["q"]
-            matrix[row, contact_col + 1 + N_JOINTS:] = follower["dq"]
-            row += 1
-            if not objects:
-                continue
-            task = body["task"]
-            poses = np.asarray(body["poses"], np.float32).reshape(-1, 7)
-            for name, pose in zip(body["names"], poses):
-                key = f"{task}/{name}"
-                if key not in pose_col:
-                    raise EvaluationError(f"{task}'s object {name!r} is not one this baseline was trained on "
-                                          f"(its scene columns: {', '.join(layout.poses)})")
-                matrix[row - 1, pose_col[key]:pose_col[key] + 7] = pose
-            for name, value in zip(body["value_names"], body["values"]):
-                key = f"{task}/{name}"
-                if key not in value_col:
-                    raise EvaluationError(f"{task}'s value {name!r} is not one this baseline was trained on")
-                matrix[row - 1, value_col[key]] = value
-            matrix[row - 1, contact_col] = float(body["contact"])
-    keep = ([slice(0, contact_col + 1)] if "objects" in layout.parts else []) + \
+    rows = (pair for episode in states for pair in episode)
+    for row, (body, follower) in enumerate(rows):
+        full[row, contact_col + 1:contact_col + 1 + N_JOINTS] = follower["q"]
+        full[row, contact_col + 1 + N_JOINTS:] = follower["dq"]
+        if not objects:
+            continue
+        task = body["task"]
+        poses = np.asarray(body["poses"], np.float32).reshape(-1, 7)
+        for name, pose in zip(body["names"], poses):
+            key = f"{task}/{name}"
+            if key not in pose_col:
+                raise EvaluationError(f"{task}'s object {name!r} is not one this baseline was trained on "
+                                      f"(its scene columns: {', '.join(layout.poses)})")
+            full[row, pose_col[key]:pose_col[key] + 7] = pose
+        for name, value in zip(body["value_names"], body["values"]):
+            key = f"{task}/{name}"
+            if key not in value_col:
+                raise EvaluationError(f"{task}'s value {name!r} is not one this baseline was trained on")
+            full[row, value_col[key]] = value
+        full[row, contact_col] = float(body["contact"])
+    keep = ([slice(0, contact_col + 1)] if objects else []) + \
            ([slice(contact_col + 1, None)] if "arm" in layout.parts else [])
     return np.concatenate([full[:, k] for k in keep], axis=1)
 
